@@ -1,0 +1,31 @@
+"""What every artifact records about how it was made."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import shlex
+import sys
+from importlib import metadata
+
+_PACKAGES = ("torch", "gymnasium", "mujoco", "h5py", "numpy", "minari")
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages that decide what a dataset or run contains."""
+    from dtbench import __version__
+
+    out = {"dtbench": __version__, "python": sys.version.split()[0]}
+    for name in _PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def command_line() -> str:
+    return shlex.join(["dtbench", *sys.argv[1:]]) if sys.argv else "dtbench"
+
+
+def utc_now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
