@@ -194,6 +194,94 @@ def export(
     err.print(f"wrote Minari dataset '{dsid}' to {out_dir}")
 
 
+def train_progress():
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("loss {task.fields[loss]:.4f}"),
+        TextColumn("{task.fields[sps]:.1f} steps/s"),
+        TimeElapsedColumn(),
+        console=err,
+    )
+
+
+@app.command()
+def train(
+    dataset: Path = typer.Argument(None, help="a dtbench dataset (not needed with --resume)"),
+    model: str = typer.Option("dt", "--model", "-m", help="dt, ddt or bc"),
+    preset: str = typer.Option("cpu", help="smoke (seconds), cpu (minutes), paper (published)"),
+    context: int = typer.Option(None, "--context", "-K", help="context length K (1 = no history)"),
+    steps: int = typer.Option(None, help="gradient steps [default: the preset's]"),
+    seed: int = typer.Option(0, help="seed of init, dropout and batches"),
+    out_dir: Path = typer.Option(None, "--out", "-o", help="run directory [default: runs/NAME]"),
+    timestep_embedding: str = typer.Option(None, help="lookup or sinusoidal"),
+    residual: str = typer.Option(None, help="plain or gated (GTrXL)"),
+    layers: int = typer.Option(None, help="transformer layers"),
+    heads: int = typer.Option(None, help="attention heads"),
+    width: int = typer.Option(None, help="embedding width d_model"),
+    dropout: float = typer.Option(None, help="dropout everywhere"),
+    top_percent: float = typer.Option(None, help="train on the best X% of episodes (%BC)"),
+    device: str = typer.Option(None, help="auto, cpu or cuda"),
+    no_bf16: bool = typer.Option(
+        False,
+        "--no-bf16",
+        help="train in fp32 (bf16 autocast is on by default on AMX CPUs and CUDA)",
+    ),
+    overrides: list[str] = typer.Option(None, "--set", help="key=value config override"),
+    resume: Path = typer.Option(None, help="continue the run in this directory"),
+    force: bool = typer.Option(False, "--force", help="replace an existing run directory"),
+) -> None:
+    """Train DT, DDT or BC on a dataset; the run directory holds all it needs to resume."""
+    from dtbench.data.format import load
+    from dtbench.train.config import parse_overrides, resolve_config
+    from dtbench.train.trainer import resume_run, start_run
+
+    if resume is not None:
+        tr, _ = resume_run(resume, dataset)
+        err.print(f"resuming {resume} at step {tr.step}/{tr.cfg.steps}")
+    else:
+        if dataset is None:
+            raise UserError("give a DATASET to train on, or --resume RUN")
+        info = load(dataset)
+        flags = {
+            "context": context,
+            "steps": steps,
+            "timestep_embedding": timestep_embedding,
+            "residual": residual,
+            "n_layer": layers,
+            "n_head": heads,
+            "d_model": width,
+            "dropout": dropout,
+            "top_percent": top_percent,
+            "device": device,
+        }
+        kv = {k: v for k, v in flags.items() if v is not None}
+        kv["seed"] = seed
+        if no_bf16:
+            kv["bf16"] = "off"
+        kv.update(parse_overrides(overrides or []))
+        env = info.env
+        cfg = resolve_config(preset, model, env.obs_dim, env.act_dim, kv)
+        run = out_dir or Path("runs") / (
+            f"{env.name}-{info.level}__{cfg.model.model}_K{cfg.model.context}__seed{cfg.seed}"
+        )
+        tr, _ = start_run(dataset, cfg, run, force=force)
+        err.print(
+            f"training {cfg.model.model} ({tr.meta['parameters']:,} parameters) in {run} "
+            f"on {tr.device}{' with bf16 autocast' if tr.bf16 else ''}"
+        )
+    with train_progress() as progress:
+        result = tr.train(progress)
+    tr.finish(result)
+    err.print(
+        f"finished {tr.run}: {tr.step} steps, final loss {tr.meta['final_loss']:.4f}, "
+        f"{result['steps_per_s']:.1f} steps/s"
+    )
+
+
 def _sigterm(signum, frame):  # noqa: ARG001
     # SystemExit unwinds through the write-then-rename guards, so nothing half-written stays.
     sys.exit(128 + signum)

@@ -1,0 +1,64 @@
+"""One config type for every model in the registry; saved with each run."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+MODEL_NAMES = ("dt", "ddt", "bc")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of a DT-style policy. Defaults are the DT paper's gym settings."""
+
+    model: str = "dt"  # dt | ddt | bc
+    obs_dim: int = 11
+    act_dim: int = 3
+    context: int = 20  # K timesteps of history; K=1 means no history
+    n_layer: int = 3
+    n_head: int = 1
+    d_model: int = 128
+    dropout: float = 0.1  # embedding, attention and residual dropout, as DT uses one value
+    timestep_embedding: str = "lookup"  # lookup | sinusoidal (learnable, sinusoidal init)
+    residual: str = "plain"  # plain | gated (GTrXL gate in place of each residual add)
+    gate_bias: float = 2.0  # b_g of the GTrXL gate; > 0 starts each layer near identity
+    max_timestep: int = 1000  # timestep embedding rows; later timesteps use the last row
+    head_layers: int = 2  # ddt/bc action head: Linear layers in the MLP (1 = linear)
+    adaln_init: str = "identity"  # ddt: identity (gamma=1, beta=0 at init) | random
+    fast_dropout: bool = True  # 16-bit-threshold dropout masks (see blocks.fast_dropout)
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.model in MODEL_NAMES, f"model must be one of {', '.join(MODEL_NAMES)}"),
+            (self.context >= 1, "context must be >= 1"),
+            (self.n_layer >= 1 and self.n_head >= 1, "layers and heads must be >= 1"),
+            (self.d_model % self.n_head == 0, "width must be a multiple of heads"),
+            (0.0 <= self.dropout < 1.0, "dropout must be in [0, 1)"),
+            (
+                self.timestep_embedding in ("lookup", "sinusoidal"),
+                "timestep_embedding must be lookup or sinusoidal",
+            ),
+            (self.residual in ("plain", "gated"), "residual must be plain or gated"),
+            (self.head_layers >= 1, "head_layers must be >= 1"),
+            (self.adaln_init in ("identity", "random"), "adaln_init must be identity or random"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(message)
+
+    @property
+    def tokens_per_step(self) -> int:
+        return 3 if self.model == "dt" else 2
+
+    @property
+    def seq_len(self) -> int:
+        return self.tokens_per_step * self.context
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})

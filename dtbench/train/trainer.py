@@ -1,0 +1,300 @@
+"""The training loop: AdamW, linear warmup, grad-norm clip, checkpoints and exact resume."""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections.abc import Callable
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from dtbench.data.format import Trajectories, load
+from dtbench.data.sampler import Batch, SegmentSampler, state_stats, top_episodes
+from dtbench.errors import UserError
+from dtbench.fsutil import check_out_path
+from dtbench.models import build_model, count_parameters
+from dtbench.provenance import command_line, package_versions, utc_now
+from dtbench.train.config import TrainConfig
+from dtbench.train.rundir import (
+    CHECKPOINT,
+    METRICS,
+    RUN_JSON,
+    WEIGHTS,
+    file_fingerprint,
+    read_run,
+    save_torch,
+    write_json,
+)
+
+METRIC_FIELDS = ("step", "loss", "lr", "steps_per_s", "elapsed_s")
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise UserError("--device cuda was asked for but no CUDA device is available")
+    return torch.device(name)
+
+
+def use_bf16(setting: str, device: torch.device) -> bool:
+    """auto: on CUDA with bf16 support, and on CPUs with AMX tiles (bf16 matmuls ~8× fp32)."""
+    if setting != "auto":
+        return setting == "on"
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    return bool(getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)())
+
+
+def autocast(device: torch.device, enabled: bool):
+    return torch.autocast(device.type, dtype=torch.bfloat16) if enabled else nullcontext()
+
+
+def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
+    # Decay weight matrices only: decaying biases and norm gains just fights the fit (nanoGPT).
+    decay = [p for p in model.parameters() if p.dim() >= 2]
+    no_decay = [p for p in model.parameters() if p.dim() < 2]
+    groups = [
+        {"params": decay, "weight_decay": cfg.weight_decay},
+        {"params": no_decay, "weight_decay": 0.0},
+    ]
+    return torch.optim.AdamW(groups, lr=cfg.lr, foreach=True)
+
+
+def warmup_lambda(warmup: int) -> Callable[[int], float]:
+    return lambda step: min(1.0, (step + 1) / warmup) if warmup > 0 else 1.0
+
+
+def action_loss(pred: torch.Tensor, batch: Batch) -> torch.Tensor:
+    """MSE on the actions of real (unpadded) steps, as DT's `action_preds[mask > 0]`."""
+    mask = batch.mask
+    err = F.mse_loss(pred.float(), batch.actions, reduction="none").mean(-1)
+    return (err * mask).sum() / mask.sum()
+
+
+class TrainingRun:
+    """A run directory being trained: fresh, or resumed from its checkpoint."""
+
+    def __init__(self, run: Path, cfg: TrainConfig, data: Trajectories, meta: dict[str, Any]):
+        self.run, self.cfg, self.meta = Path(run), cfg, meta
+        if cfg.threads > 0:
+            torch.set_num_threads(cfg.threads)
+        self.device = pick_device(cfg.device)
+        self.bf16 = use_bf16(cfg.bf16, self.device)
+        torch.manual_seed(cfg.seed)
+        self.model = build_model(cfg.model).to(self.device)
+        episodes = (
+            None if cfg.top_percent >= 100 else top_episodes(data.episode_returns, cfg.top_percent)
+        )
+        self.sampler = SegmentSampler(
+            data,
+            cfg.model.context,
+            meta["rtg_scale"],
+            np.asarray(meta["state_mean"], np.float32),
+            np.asarray(meta["state_std"], np.float32),
+            episodes=episodes,
+            seed=cfg.seed,
+        )
+        self.optimizer = make_optimizer(self.model, cfg)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, warmup_lambda(cfg.warmup_steps)
+        )
+        self.step = 0
+
+    # -- checkpoints --------------------------------------------------------------------
+    def save_checkpoint(self) -> None:
+        state = {
+            "step": self.step,
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "sampler_rng": json.dumps(self.sampler.get_state()),
+        }
+        if self.device.type == "cuda":
+            state["cuda_rng"] = torch.cuda.get_rng_state(self.device)
+        save_torch(self.run / CHECKPOINT, state)
+
+    def load_checkpoint(self) -> None:
+        ckpt = torch.load(self.run / CHECKPOINT, map_location=self.device, weights_only=True)
+        self.model.load_state_dict(ckpt["model"])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        self.scheduler.load_state_dict(ckpt["scheduler"])
+        torch.set_rng_state(ckpt["torch_rng"].cpu())
+        if "cuda_rng" in ckpt and self.device.type == "cuda":
+            torch.cuda.set_rng_state(ckpt["cuda_rng"].cpu(), self.device)
+        self.sampler.set_state(json.loads(ckpt["sampler_rng"]))
+        self.step = int(ckpt["step"])
+        self._trim_metrics()
+
+    def _trim_metrics(self) -> None:
+        """Drop metrics rows logged after the checkpoint: the resumed run logs them again."""
+        path = self.run / METRICS
+        if not path.exists():
+            return
+        with open(path) as f:
+            rows = [r for r in csv.DictReader(f) if int(r["step"]) <= self.step]
+        with open(path, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+            w.writeheader()
+            w.writerows(rows)
+
+    # -- the loop -----------------------------------------------------------------------
+    def train(self, progress=None, on_step: Callable[[int], None] | None = None) -> dict:
+        cfg = self.cfg
+        self.model.train()
+        metrics_path = self.run / METRICS
+        new_file = not metrics_path.exists()
+        task = (
+            progress.add_task(
+                "train", total=cfg.steps, completed=self.step, loss=float("nan"), sps=0.0
+            )
+            if progress
+            else None
+        )
+        t_start = time.perf_counter()
+        t_log, step_log, loss_sum, n_loss = t_start, self.step, 0.0, 0
+        start_step = self.step
+        with open(metrics_path, "a", newline="") as mf:
+            writer = csv.DictWriter(mf, fieldnames=METRIC_FIELDS)
+            if new_file:
+                writer.writeheader()
+            while self.step < cfg.steps:
+                batch = self.sampler.sample(cfg.batch_size).to(self.device)
+                with autocast(self.device, self.bf16):
+                    pred = self.model(batch.states, batch.actions, batch.rtg, batch.timesteps)
+                loss = action_loss(pred, batch)
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
+                self.optimizer.step()
+                self.scheduler.step()
+                self.step += 1
+                loss_sum += loss.item()
+                n_loss += 1
+                if self.step % cfg.log_every == 0 or self.step == cfg.steps:
+                    now = time.perf_counter()
+                    sps = (self.step - step_log) / max(now - t_log, 1e-9)
+                    writer.writerow(
+                        {
+                            "step": self.step,
+                            "loss": f"{loss_sum / n_loss:.6f}",
+                            "lr": f"{self.scheduler.get_last_lr()[0]:.6g}",
+                            "steps_per_s": f"{sps:.3f}",
+                            "elapsed_s": f"{now - t_start:.2f}",
+                        }
+                    )
+                    mf.flush()
+                    if task is not None:
+                        progress.update(task, completed=self.step, loss=loss_sum / n_loss, sps=sps)
+                    t_log, step_log, loss_sum, n_loss = now, self.step, 0.0, 0
+                if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
+                    self.save_checkpoint()
+                if on_step is not None:
+                    on_step(self.step)
+        wall = time.perf_counter() - t_start
+        return {
+            "steps_run": self.step - start_step,
+            "wall_s": wall,
+            "steps_per_s": (self.step - start_step) / max(wall, 1e-9),
+        }
+
+    def finish(self, result: dict) -> None:
+        from safetensors.torch import save_file
+
+        state = {k: v.detach().cpu().contiguous() for k, v in self.model.state_dict().items()}
+        tmp = self.run / f".{WEIGHTS}.tmp"
+        save_file(state, tmp)
+        tmp.replace(self.run / WEIGHTS)
+        self.meta.update(
+            status="finished",
+            finished_at=utc_now(),
+            steps_done=self.step,
+            last_session=result,
+            final_loss=_last_loss(self.run / METRICS),
+        )
+        write_json(self.run / RUN_JSON, self.meta)
+
+
+def _last_loss(path: Path) -> float | None:
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return float(rows[-1]["loss"]) if rows else None
+
+
+def new_run_meta(cfg: TrainConfig, dataset: Path, data: Trajectories, n_params: int) -> dict:
+    mean, std = state_stats(data.observations)
+    return {
+        "dtbench_run_version": 1,
+        "config": cfg.to_dict(),
+        "dataset": {
+            "path": str(Path(dataset).resolve()),
+            "fingerprint": file_fingerprint(dataset),
+            "env_id": data.env.env_id,
+            "level": data.level,
+            "transitions": data.num_transitions,
+            "episodes": data.num_episodes,
+            "return_max": float(data.episode_returns.max()),
+            "return_min": float(data.episode_returns.min()),
+            "return_mean": float(data.episode_returns.mean()),
+        },
+        "state_mean": mean.tolist(),
+        "state_std": std.tolist(),
+        "rtg_scale": data.env.rtg_scale,
+        "parameters": n_params,
+        "package_versions": package_versions(),
+        "command_line": command_line(),
+        "created_at": utc_now(),
+        "status": "running",
+    }
+
+
+def start_run(
+    dataset: Path, cfg: TrainConfig, run: Path, force: bool = False
+) -> tuple[TrainingRun, Trajectories]:
+    """Create the run directory for a fresh run (refusing to overwrite one without force)."""
+    import shutil
+
+    data = load(dataset)
+    if (cfg.model.obs_dim, cfg.model.act_dim) != (data.env.obs_dim, data.env.act_dim):
+        raise UserError("config dims do not fit the dataset's env")
+    run = Path(run)
+    if run.exists() and any(run.iterdir()):
+        if (run / RUN_JSON).exists() and not force:
+            raise UserError(
+                f"{run} already holds a run: pass --resume {run} to continue it "
+                "or --force to start over"
+            )
+        check_out_path(run, force)
+        shutil.rmtree(run)
+    run.mkdir(parents=True, exist_ok=True)
+    n_params = count_parameters(build_model(cfg.model))
+    meta = new_run_meta(cfg, dataset, data, n_params)
+    write_json(run / RUN_JSON, meta)
+    return TrainingRun(run, cfg, data, meta), data
+
+
+def resume_run(run: Path, dataset: Path | None = None) -> tuple[TrainingRun, Trajectories]:
+    """Reopen a run directory at its checkpoint; the dataset must be the same file content."""
+    run = Path(run)
+    meta = read_run(run)
+    cfg = TrainConfig.from_dict(meta["config"])
+    path = Path(dataset) if dataset else Path(meta["dataset"]["path"])
+    data = load(path)
+    if file_fingerprint(path) != meta["dataset"]["fingerprint"]:
+        raise UserError(f"{path} is not the dataset {run} was trained on (fingerprint differs)")
+    tr = TrainingRun(run, cfg, data, meta)
+    if (run / CHECKPOINT).exists():
+        tr.load_checkpoint()
+    else:  # killed before its first checkpoint: start again from step 0
+        tr._trim_metrics()
+    meta["status"] = "running"
+    meta.setdefault("resumed_at", []).append(utc_now())
+    write_json(run / RUN_JSON, meta)
+    return tr, data
