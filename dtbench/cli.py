@@ -282,6 +282,67 @@ def train(
     )
 
 
+bench_app = typer.Typer(no_args_is_help=True, help="Measure throughput against baselines.")
+app.add_typer(bench_app, name="bench")
+
+
+@bench_app.command("train")
+def bench_train_cmd(
+    steps: int = typer.Option(60, help="timed steps per model (after 10 warm-up steps)"),
+    models: str = typer.Option("dt,ddt", help="comma-separated models"),
+    no_bf16: bool = typer.Option(False, "--no-bf16", help="fp32 instead of bf16 autocast"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object keyed by model"),
+) -> None:
+    """Training steps/s and tokens/s of the paper config (batch 64, K=20, 3×128)."""
+    from dtbench.bench.train import bench_train
+    from dtbench.models.config import MODEL_NAMES
+
+    names = [m.strip() for m in models.split(",") if m.strip()]
+    bad = [m for m in names if m not in MODEL_NAMES]
+    if bad or not names:
+        raise UserError(f"--models: unknown model(s) {', '.join(bad) or '(none)'}")
+    if steps < 1:
+        raise UserError("--steps must be >= 1")
+    res = bench_train(tuple(names), steps=steps, bf16="off" if no_bf16 else "auto")
+    if as_json:
+        print(json.dumps(res, indent=2))
+        return
+    from rich.table import Table
+
+    peak = res["_machine"]["matmul_peak_flops_per_s"]
+    table = Table(title=f"bench train: paper config, batch 64, K=20 ({steps} timed steps)")
+    for col in (
+        "model",
+        "tokens/step",
+        "steps/s",
+        "tokens/s",
+        "matmul GFLOP/s",
+        "of peak",
+        "params",
+        "bf16",
+    ):
+        table.add_column(col, justify="right")
+    for name in names:
+        r = res[name]
+        table.add_row(
+            name,
+            str(r["seq_len"]),
+            f"{r['steps_per_s']:.2f}",
+            f"{r['tokens_per_s']:,.0f}",
+            f"{r['matmul_flops_per_s'] / 1e9:.0f}",
+            f"{100 * r['fraction_of_matmul_peak']:.1f}%",
+            f"{r['parameters']:,}",
+            str(r["bf16"]),
+        )
+    out.print(table)
+    out.print(
+        f"matmul peak measured here: {peak / 1e9:.0f} GFLOP/s "
+        f"({res['_machine']['peak_dtype']}, {res['_machine']['threads']} threads)"
+    )
+    if "dt" in res and "ddt" in res:
+        out.print(f"ddt / dt: {res['ddt']['steps_per_s'] / res['dt']['steps_per_s']:.2f}×")
+
+
 def _sigterm(signum, frame):  # noqa: ARG001
     # SystemExit unwinds through the write-then-rename guards, so nothing half-written stays.
     sys.exit(128 + signum)

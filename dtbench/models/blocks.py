@@ -29,7 +29,8 @@ def fast_dropout(x: torch.Tensor, p: float, training: bool) -> torch.Tensor:
     u16 = words.view(torch.int16)[:n].view(x.shape)
     # int16 covers [-32768, 32767]; keep where (u16 + 32768) >= threshold
     keep = u16 >= int(round(p * 65536)) - 32768
-    return x * keep * (1.0 / (1.0 - p))
+    # one autograd multiply by a pre-scaled mask (the mask itself needs no gradient)
+    return x * keep.to(x.dtype).mul_(1.0 / (1.0 - p))
 
 
 class Dropout(nn.Module):
@@ -71,7 +72,7 @@ class MLP(nn.Module):
         self.drop = Dropout(cfg.dropout, cfg.fast_dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.drop(self.proj(F.gelu(self.fc(x), approximate="tanh")))
+        return self.drop(self.proj(F.gelu(self.fc(x))))
 
 
 class GRUGate(nn.Module):
@@ -179,6 +180,6 @@ def init_weights(module: nn.Module) -> None:
 def mlp_head(d: int, out: int, layers: int) -> nn.Sequential:
     mods: list[nn.Module] = []
     for _ in range(layers - 1):
-        mods += [nn.Linear(d, d), nn.GELU(approximate="tanh")]
+        mods += [nn.Linear(d, d), nn.GELU()]
     mods += [nn.Linear(d, out), nn.Tanh()]
     return nn.Sequential(*mods)

@@ -1,0 +1,112 @@
+"""`dtbench bench train`: training throughput of the paper config on hopper-shaped data."""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dtbench.data.format import Trajectories
+from dtbench.models import count_parameters
+from dtbench.train.config import resolve_config
+from dtbench.train.trainer import TrainingRun, new_run_meta
+
+
+def hopper_shaped(n_episodes: int = 50, length: int = 1000, seed: int = 0) -> Trajectories:
+    """Random arrays with Hopper-v5's dims and 1000-step episodes (content is irrelevant)."""
+    rng = np.random.default_rng(seed)
+    n = n_episodes * length
+    timeouts = np.zeros(n, bool)
+    timeouts[length - 1 :: length] = True
+    return Trajectories(
+        rng.normal(size=(n, 11)).astype(np.float32),
+        rng.uniform(-1, 1, size=(n, 3)).astype(np.float32),
+        rng.uniform(0, 3, size=n).astype(np.float32),
+        np.zeros(n, bool),
+        timeouts,
+        env_id="Hopper-v5",
+        level="synthetic",
+    )
+
+
+def matmul_peak(dtype: torch.dtype, seconds: float = 1.0) -> float:
+    """Measured matmul FLOP/s of this machine for `dtype` (2048² GEMMs)."""
+    a = torch.randn(2048, 2048, dtype=dtype)
+    b = torch.randn(2048, 2048, dtype=dtype)
+    for _ in range(3):
+        a @ b
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        a @ b
+        n += 1
+    return n * 2 * 2048**3 / (time.perf_counter() - t0)
+
+
+def step_flops(cfg, batch_size: int) -> float:
+    """Matmul FLOPs of one training step (forward + backward ≈ 3× forward), nanoGPT-style:
+    6 · (transformer matmul params) · tokens + the attention score and value products."""
+    m = cfg.model
+    d, t, L = m.d_model, m.seq_len, m.n_layer
+    per_layer = 12 * d * d * (1 if m.residual == "plain" else 2)  # gates add 12 d² more
+    tokens = batch_size * t
+    attn = 2 * 2 * batch_size * t * t * d * L  # QK^T and AV, forward
+    return 3 * (2 * per_layer * L * tokens + attn)
+
+
+def bench_train(
+    models=("dt", "ddt"),
+    steps: int = 60,
+    warmup: int = 10,
+    bf16: str = "auto",
+    overrides: dict | None = None,
+) -> dict:
+    """Train each model `warmup + steps` steps; report the timed steps' throughput."""
+    data = hopper_shaped()
+    out: dict = {}
+    with tempfile.TemporaryDirectory(prefix="dtbench-bench-") as tmp:
+        for name in models:
+            cfg = resolve_config(
+                "paper",
+                name,
+                11,
+                3,
+                {
+                    "bf16": bf16,
+                    "steps": warmup + steps,
+                    "log_every": 10**9,
+                    "checkpoint_every": 10**9,
+                    **(overrides or {}),
+                },
+            )
+            run = Path(tmp) / name
+            run.mkdir()
+            ds = Path(tmp) / "data.bin"
+            ds.write_bytes(b"synthetic")
+            meta = new_run_meta(cfg, ds, data, 0)
+            tr = TrainingRun(run, cfg, data, meta)
+            marks: dict[int, float] = {}
+            tr.train(on_step=lambda s, marks=marks: marks.__setitem__(s, time.perf_counter()))
+            sps = steps / (marks[warmup + steps] - marks[warmup])
+            flops = step_flops(cfg, cfg.batch_size) * sps
+            out[name] = {
+                "steps_per_s": sps,
+                "tokens_per_s": sps * cfg.batch_size * cfg.model.seq_len,
+                "matmul_flops_per_s": flops,
+                "parameters": count_parameters(tr.model),
+                "bf16": tr.bf16,
+                "seq_len": cfg.model.seq_len,
+                "device": str(tr.device),
+            }
+    dtype = torch.bfloat16 if any(v["bf16"] for v in out.values()) else torch.float32
+    peak = matmul_peak(dtype)
+    for v in out.values():
+        v["fraction_of_matmul_peak"] = v["matmul_flops_per_s"] / peak
+    out["_machine"] = {
+        "matmul_peak_flops_per_s": peak,
+        "peak_dtype": str(dtype),
+        "threads": torch.get_num_threads(),
+    }
+    return out

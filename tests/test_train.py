@@ -1,0 +1,219 @@
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from dtbench.data.format import Trajectories, save
+from dtbench.train.config import TrainConfig, parse_overrides, resolve_config
+from dtbench.train.rundir import load_policy, read_run
+from dtbench.train.trainer import resume_run, start_run
+
+
+def tiny_config(model="dt", **kw):
+    base = {"steps": 20, "checkpoint_every": 5, "log_every": 5, "bf16": "off", "dropout": 0.1}
+    return resolve_config("smoke", model, 11, 3, {**base, **kw})
+
+
+def weights(run):
+    return load_file(run / "model.safetensors")
+
+
+def train_to_end(dataset, cfg, run, **kw):
+    tr, _ = start_run(dataset, cfg, run, **kw)
+    tr.finish(tr.train())
+    return tr
+
+
+@pytest.mark.parametrize("model", ["dt", "ddt", "bc"])
+def test_interrupted_and_resumed_run_ends_with_identical_weights(tmp_path, hopper_random, model):
+    cfg = tiny_config(model)
+    train_to_end(hopper_random, cfg, tmp_path / "a")
+
+    tr, _ = start_run(hopper_random, cfg, tmp_path / "b")
+
+    def crash(step):
+        if step == 13:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        tr.train(on_step=crash)
+    tr, _ = resume_run(tmp_path / "b")
+    assert tr.step == 10  # the last checkpoint
+    tr.finish(tr.train())
+    wa, wb = weights(tmp_path / "a"), weights(tmp_path / "b")
+    assert wa.keys() == wb.keys()
+    for k in wa:
+        assert torch.equal(wa[k], wb[k]), k
+    steps = [
+        int(r["step"])
+        for r in csv.DictReader((tmp_path / "b" / "metrics.csv").read_text().splitlines())
+    ]
+    assert steps == [5, 10, 15, 20]
+
+
+def test_seeded_runs_are_deterministic(tmp_path, hopper_random):
+    train_to_end(hopper_random, tiny_config(seed=1), tmp_path / "a")
+    train_to_end(hopper_random, tiny_config(seed=1), tmp_path / "b")
+    train_to_end(hopper_random, tiny_config(seed=2), tmp_path / "c")
+    wa, wb, wc = (weights(tmp_path / x) for x in "abc")
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    assert not all(torch.equal(wa[k], wc[k]) for k in wa)
+
+
+def test_run_directory_holds_everything(tmp_path, hopper_random):
+    cfg = tiny_config("ddt", context=3, residual="gated", timestep_embedding="sinusoidal")
+    run = tmp_path / "run"
+    train_to_end(hopper_random, cfg, run)
+    meta = read_run(run)
+    assert TrainConfig.from_dict(meta["config"]) == cfg  # config round trip
+    assert json.loads(json.dumps(cfg.to_dict())) == meta["config"]
+    assert meta["status"] == "finished" and meta["steps_done"] == 20
+    assert meta["dataset"]["fingerprint"].startswith("sha256:")
+    assert len(meta["state_mean"]) == 11 and meta["rtg_scale"] == 1000.0
+    assert "torch" in meta["package_versions"]
+    rows = list(csv.DictReader((run / "metrics.csv").read_text().splitlines()))
+    assert list(rows[0]) == ["step", "loss", "lr", "steps_per_s", "elapsed_s"]
+    ckpt = torch.load(run / "checkpoint.pt", weights_only=True)
+    assert ckpt["step"] == 20
+    policy = load_policy(run)
+    assert policy.checkpoint == "final" and policy.config == cfg
+    np.testing.assert_allclose(policy.state_mean, meta["state_mean"])
+
+
+def deterministic_dataset(path):
+    """Two 40-step episodes whose action is a fixed function of the state."""
+    rng = np.random.default_rng(0)
+    n = 80
+    obs = rng.normal(size=(n, 11)).astype(np.float32)
+    act = np.tanh(obs[:, :3] * 0.8 - obs[:, 3:6] * 0.5).astype(np.float32)
+    timeouts = np.zeros(n, bool)
+    timeouts[[39, 79]] = True
+    t = Trajectories(
+        obs,
+        act,
+        rng.uniform(size=n).astype(np.float32),
+        np.zeros(n, bool),
+        timeouts,
+        env_id="Hopper-v5",
+        level="random",
+    )
+    return save(t, path)
+
+
+@pytest.mark.parametrize("model", ["dt", "ddt", "bc"])
+def test_each_model_overfits_a_tiny_deterministic_dataset(tmp_path, model):
+    data = deterministic_dataset(tmp_path / "d.hdf5")
+    cfg = resolve_config(
+        "smoke",
+        model,
+        11,
+        3,
+        {
+            "steps": 400,
+            "lr": 3e-3,
+            "warmup_steps": 20,
+            "dropout": 0.0,
+            "batch_size": 32,
+            "context": 4,
+            "d_model": 64,
+            "n_layer": 2,
+            "log_every": 50,
+            "checkpoint_every": 400,
+            "bf16": "off",
+        },
+    )
+    tr = train_to_end(data, cfg, tmp_path / "run")
+    assert tr.meta["final_loss"] < 0.01  # initial loss is about 0.3
+
+
+def test_overrides_and_presets():
+    assert parse_overrides(["lr=0.001", "model.n_layer=2", "residual=gated"]) == {
+        "lr": 0.001,
+        "n_layer": 2,
+        "residual": "gated",
+    }
+    cfg = resolve_config("paper", "dt", 11, 3, {})
+    assert (cfg.steps, cfg.batch_size, cfg.lr, cfg.warmup_steps, cfg.grad_clip) == (
+        100_000,
+        64,
+        1e-4,
+        10_000,
+        0.25,
+    )
+    assert (cfg.model.context, cfg.model.n_layer, cfg.model.d_model, cfg.model.dropout) == (
+        20,
+        3,
+        128,
+        0.1,
+    )
+
+
+def test_train_cli_every_model_and_flag(cli, tmp_path, hopper_random):
+    combos = [
+        ["--model", "dt"],
+        ["--model", "ddt", "--context", "1"],
+        ["--model", "bc", "--top-percent", "10"],
+        ["--model", "dt", "--timestep-embedding", "sinusoidal", "--residual", "gated"],
+        [
+            "--model",
+            "ddt",
+            "--residual",
+            "gated",
+            "--layers",
+            "2",
+            "--heads",
+            "2",
+            "--width",
+            "16",
+            "--dropout",
+            "0.0",
+            "--set",
+            "head_layers=3",
+        ],
+        ["--model", "bc", "--no-bf16", "--device", "cpu", "--set", "adaln_init=random"],
+    ]
+    for i, flags in enumerate(combos):
+        run = tmp_path / f"run{i}"
+        r = cli("train", hopper_random, "--preset", "smoke", "--steps", "6", "--out", run, *flags)
+        assert r.code == 0, (flags, r.err)
+        assert (run / "model.safetensors").exists()
+    cfg = read_run(tmp_path / "run4")["config"]
+    assert cfg["model"]["n_head"] == 2 and cfg["model"]["head_layers"] == 3
+    assert read_run(tmp_path / "run2")["config"]["top_percent"] == 10
+
+
+def test_train_cli_resume_and_errors(cli, tmp_path, hopper_random):
+    run = tmp_path / "run"
+    assert cli("train", hopper_random, "--preset", "smoke", "--out", run).code == 0
+    r = cli("train", hopper_random, "--preset", "smoke", "--out", run)
+    assert r.code == 2 and "--resume" in r.err
+    r = cli("train", "--resume", run)  # already finished: nothing to do, still exit 0
+    assert r.code == 0, r.err
+    bad = [
+        (["train", hopper_random, "--model", "gpt", "--out", tmp_path / "x"], "model must be"),
+        (["train", hopper_random, "--preset", "huge", "--out", tmp_path / "x"], "unknown preset"),
+        (["train", hopper_random, "--set", "lr", "--out", tmp_path / "x"], "key=value"),
+        (["train", hopper_random, "--set", "foo=1", "--out", tmp_path / "x"], "unknown key"),
+        (["train", hopper_random, "--context", "0", "--out", tmp_path / "x"], "context"),
+        (["train", "--resume", tmp_path / "nope"], "does not exist"),
+        (["train", "--resume", tmp_path], "not a dtbench run"),
+        (["train", tmp_path / "missing.hdf5"], "does not exist"),
+        (["train"], "DATASET"),
+    ]
+    for args, message in bad:
+        r = cli(*args)
+        assert r.code == 2 and message in r.err, (args, r.err)
+        assert "Traceback" not in r.err
+
+
+def test_resume_refuses_a_different_dataset(tmp_path, hopper_random):
+    cfg = tiny_config()
+    train_to_end(hopper_random, cfg, tmp_path / "run")
+    other = deterministic_dataset(tmp_path / "other.hdf5")
+    from dtbench.errors import UserError
+
+    with pytest.raises(UserError, match="fingerprint differs"):
+        resume_run(tmp_path / "run", other)
