@@ -289,6 +289,7 @@ app.add_typer(bench_app, name="bench")
 @bench_app.command("train")
 def bench_train_cmd(
     steps: int = typer.Option(60, help="timed steps per model (after 10 warm-up steps)"),
+    repeats: int = typer.Option(3, help="runs per model, interleaved; the median is reported"),
     models: str = typer.Option("dt,ddt", help="comma-separated models"),
     no_bf16: bool = typer.Option(False, "--no-bf16", help="fp32 instead of bf16 autocast"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object keyed by model"),
@@ -301,16 +302,19 @@ def bench_train_cmd(
     bad = [m for m in names if m not in MODEL_NAMES]
     if bad or not names:
         raise UserError(f"--models: unknown model(s) {', '.join(bad) or '(none)'}")
-    if steps < 1:
-        raise UserError("--steps must be >= 1")
-    res = bench_train(tuple(names), steps=steps, bf16="off" if no_bf16 else "auto")
+    if steps < 1 or repeats < 1:
+        raise UserError("--steps and --repeats must be >= 1")
+    res = bench_train(tuple(names), steps=steps, bf16="off" if no_bf16 else "auto", repeats=repeats)
     if as_json:
         print(json.dumps(res, indent=2))
         return
     from rich.table import Table
 
     peak = res["_machine"]["matmul_peak_flops_per_s"]
-    table = Table(title=f"bench train: paper config, batch 64, K=20 ({steps} timed steps)")
+    table = Table(
+        title=f"bench train: paper config, batch 64, K=20 (median of {repeats} × "
+        f"{steps} timed steps)"
+    )
     for col in (
         "model",
         "tokens/step",

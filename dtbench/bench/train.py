@@ -56,50 +56,65 @@ def step_flops(cfg, batch_size: int) -> float:
     return 3 * (2 * per_layer * L * tokens + attn)
 
 
+def _time_one(
+    name: str, data: Trajectories, tmp: Path, steps: int, warmup: int, bf16: str, overrides: dict
+) -> tuple[float, TrainingRun]:
+    cfg = resolve_config(
+        "paper",
+        name,
+        11,
+        3,
+        {
+            "bf16": bf16,
+            "steps": warmup + steps,
+            "log_every": 10**9,
+            "checkpoint_every": 10**9,
+            **overrides,
+        },
+    )
+    run = Path(tempfile.mkdtemp(dir=tmp))
+    ds = run / "data.bin"
+    ds.write_bytes(b"synthetic")
+    tr = TrainingRun(run, cfg, data, new_run_meta(cfg, ds, data, 0))
+    marks: dict[int, float] = {}
+    tr.train(on_step=lambda s: marks.__setitem__(s, time.perf_counter()))
+    return steps / (marks[warmup + steps] - marks[warmup]), tr
+
+
 def bench_train(
     models=("dt", "ddt"),
     steps: int = 60,
     warmup: int = 10,
     bf16: str = "auto",
+    repeats: int = 3,
     overrides: dict | None = None,
 ) -> dict:
-    """Train each model `warmup + steps` steps; report the timed steps' throughput."""
+    """Train each model `warmup + steps` steps, `repeats` times with the models interleaved
+    (so a slow spell of a shared machine hits all of them); report medians of the timed steps."""
     data = hopper_shaped()
-    out: dict = {}
+    times: dict[str, list[float]] = {m: [] for m in models}
+    last: dict[str, TrainingRun] = {}
     with tempfile.TemporaryDirectory(prefix="dtbench-bench-") as tmp:
-        for name in models:
-            cfg = resolve_config(
-                "paper",
-                name,
-                11,
-                3,
-                {
-                    "bf16": bf16,
-                    "steps": warmup + steps,
-                    "log_every": 10**9,
-                    "checkpoint_every": 10**9,
-                    **(overrides or {}),
-                },
-            )
-            run = Path(tmp) / name
-            run.mkdir()
-            ds = Path(tmp) / "data.bin"
-            ds.write_bytes(b"synthetic")
-            meta = new_run_meta(cfg, ds, data, 0)
-            tr = TrainingRun(run, cfg, data, meta)
-            marks: dict[int, float] = {}
-            tr.train(on_step=lambda s, marks=marks: marks.__setitem__(s, time.perf_counter()))
-            sps = steps / (marks[warmup + steps] - marks[warmup])
-            flops = step_flops(cfg, cfg.batch_size) * sps
-            out[name] = {
-                "steps_per_s": sps,
-                "tokens_per_s": sps * cfg.batch_size * cfg.model.seq_len,
-                "matmul_flops_per_s": flops,
-                "parameters": count_parameters(tr.model),
-                "bf16": tr.bf16,
-                "seq_len": cfg.model.seq_len,
-                "device": str(tr.device),
-            }
+        for _ in range(repeats):
+            for name in models:
+                sps, last[name] = _time_one(
+                    name, data, Path(tmp), steps, warmup, bf16, overrides or {}
+                )
+                times[name].append(sps)
+    out: dict = {}
+    for name in models:
+        tr = last[name]
+        sps = float(np.median(times[name]))
+        out[name] = {
+            "steps_per_s": sps,
+            "steps_per_s_runs": times[name],
+            "tokens_per_s": sps * tr.cfg.batch_size * tr.cfg.model.seq_len,
+            "matmul_flops_per_s": step_flops(tr.cfg, tr.cfg.batch_size) * sps,
+            "parameters": count_parameters(tr.model),
+            "bf16": tr.bf16,
+            "seq_len": tr.cfg.model.seq_len,
+            "device": str(tr.device),
+        }
     dtype = torch.bfloat16 if any(v["bf16"] for v in out.values()) else torch.float32
     peak = matmul_peak(dtype)
     for v in out.values():
@@ -108,5 +123,7 @@ def bench_train(
         "matmul_peak_flops_per_s": peak,
         "peak_dtype": str(dtype),
         "threads": torch.get_num_threads(),
+        "repeats": repeats,
+        "timed_steps": steps,
     }
     return out

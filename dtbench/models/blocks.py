@@ -177,6 +177,14 @@ def init_weights(module: nn.Module) -> None:
         nn.init.zeros_(module.bias)
 
 
+def scale_residual_projections(model: nn.Module, n_layer: int) -> None:
+    """GPT-2's init for the projections that feed the residual stream: std 0.02/sqrt(2L)."""
+    std = 0.02 / math.sqrt(2 * n_layer)
+    for name, p in model.named_parameters():
+        if name.endswith(("attn.proj.weight", "mlp.proj.weight")):
+            nn.init.normal_(p, std=std)
+
+
 def mlp_head(d: int, out: int, layers: int) -> nn.Sequential:
     mods: list[nn.Module] = []
     for _ in range(layers - 1):

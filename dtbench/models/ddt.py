@@ -13,7 +13,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dtbench.models.blocks import Backbone, TimestepEmbedding, init_weights, mlp_head
+from dtbench.models.blocks import (
+    Backbone,
+    TimestepEmbedding,
+    init_weights,
+    mlp_head,
+    scale_residual_projections,
+)
 from dtbench.models.config import ModelConfig
 
 
@@ -55,6 +61,7 @@ class StateActionTransformer(nn.Module):
         self.norm = AdaLN(d, cfg.adaln_init) if self.uses_rtg else nn.LayerNorm(d)
         self.predict_action = mlp_head(d, cfg.act_dim, cfg.head_layers)
         self.apply(init_weights)
+        scale_residual_projections(self, cfg.n_layer)
         self.timestep.init_table()
         if self.uses_rtg:
             self.norm.reset()

@@ -11,7 +11,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from dtbench.models.blocks import Backbone, TimestepEmbedding, init_weights
+from dtbench.models.blocks import (
+    Backbone,
+    TimestepEmbedding,
+    init_weights,
+    scale_residual_projections,
+)
 from dtbench.models.config import ModelConfig
 
 
@@ -29,6 +34,7 @@ class DecisionTransformer(nn.Module):
         self.backbone = Backbone(cfg)
         self.predict_action = nn.Sequential(nn.Linear(d, cfg.act_dim), nn.Tanh())
         self.apply(init_weights)
+        scale_residual_projections(self, cfg.n_layer)
         self.timestep.init_table()
 
     def forward(
