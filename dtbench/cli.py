@@ -282,6 +282,66 @@ def train(
     )
 
 
+@app.command("sweep-rtg")
+def sweep_rtg(
+    run: Path = typer.Argument(..., help="a run directory from `dtbench train`"),
+    targets: str = typer.Option(
+        None,
+        help="returns like 3600,1800, or a normalized range start:stop:count like "
+        "0:1.2:13 [default: 10 from the dataset's lowest to 1.2× its best, + DT's targets]",
+    ),
+    episodes: int = typer.Option(10, help="episodes per target"),
+    seed: int = typer.Option(0, help="episode e of every target resets with seed+e"),
+    out_dir: Path = typer.Option(None, "--out", "-o", help="sweep directory [default: RUN/sweep]"),
+    device: str = typer.Option("auto", help="auto, cpu or cuda"),
+    no_bf16: bool = typer.Option(False, "--no-bf16", help="evaluate in fp32"),
+    max_steps: int = typer.Option(None, help="cap episodes below the env's 1000 steps"),
+    force: bool = typer.Option(False, "--force", help="replace an existing sweep directory"),
+) -> None:
+    """Evaluate a trained model across many target returns at once."""
+    from dtbench.evaluate.sweep import run_sweep, write_sweep
+    from dtbench.fsutil import check_out_path
+    from dtbench.train.rundir import read_run
+
+    read_run(run)
+    out_path = out_dir or Path(run) / "sweep"
+    check_out_path(out_path, force)
+    if max_steps is not None and max_steps < 1:
+        raise UserError("--max-steps must be >= 1")
+    with progress_bar() as progress:
+        s = run_sweep(
+            run,
+            targets,
+            episodes,
+            seed=seed,
+            device=device,
+            bf16="off" if no_bf16 else "auto",
+            max_steps=max_steps,
+            progress=progress,
+        )
+    write_sweep(s, out_path, force=force)
+    from rich.table import Table
+
+    table = Table(
+        title=f"{s.protocol['model']} K={s.protocol['context']} on "
+        f"{s.protocol['env_id']} {s.protocol['dataset_level']} "
+        f"({episodes} episodes per target)"
+    )
+    for col in ("target", "norm.", "achieved", "95% CI", "normalized", "length"):
+        table.add_column(col, justify="right")
+    for r in s.table.itertuples():
+        table.add_row(
+            f"{r.target:.0f}",
+            f"{r.target_normalized:.1f}",
+            f"{r.return_mean:.1f} ± {r.return_std:.1f}",
+            f"[{r.return_ci_low:.0f}, {r.return_ci_high:.0f}]",
+            f"{r.normalized_mean:.1f}",
+            f"{r.length_mean:.0f}",
+        )
+    out.print(table)
+    err.print(f"wrote {out_path}/sweep.csv, sweep.json, sweep.md, episodes.csv")
+
+
 bench_app = typer.Typer(no_args_is_help=True, help="Measure throughput against baselines.")
 app.add_typer(bench_app, name="bench")
 
@@ -345,6 +405,59 @@ def bench_train_cmd(
     )
     if "dt" in res and "ddt" in res:
         out.print(f"ddt / dt: {res['ddt']['steps_per_s'] / res['dt']['steps_per_s']:.2f}×")
+
+
+@bench_app.command("eval")
+def bench_eval_cmd(
+    models: str = typer.Option("dt,ddt", help="comma-separated models"),
+    env: str = typer.Option("hopper", help="env to roll out"),
+    targets: int = typer.Option(10, help="targets in the sweep"),
+    episodes: int = typer.Option(10, help="episodes per target"),
+    serial_episodes: int = typer.Option(None, help="episodes the serial loop runs [default: all]"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object keyed by model"),
+) -> None:
+    """Env-steps/s of the batched sweep engine against a serial batch-1 loop."""
+    from dtbench.bench.eval import bench_eval
+    from dtbench.envs import get_env
+    from dtbench.models.config import MODEL_NAMES
+
+    names = [m.strip() for m in models.split(",") if m.strip()]
+    bad = [m for m in names if m not in MODEL_NAMES]
+    if bad or not names:
+        raise UserError(f"--models: unknown model(s) {', '.join(bad) or '(none)'}")
+    if targets < 1 or episodes < 1:
+        raise UserError("--targets and --episodes must be >= 1")
+    res = bench_eval(tuple(names), get_env(env).name, targets, episodes, serial_episodes)
+    if as_json:
+        print(json.dumps(res, indent=2))
+        return
+    from rich.table import Table
+
+    su = res["_setup"]
+    table = Table(
+        title=f"bench eval: {su['targets']} targets × {su['episodes']} episodes, "
+        f"{su['env_id']}, paper-size models"
+    )
+    for col in (
+        "model",
+        "batched env-steps/s",
+        "serial env-steps/s",
+        "ratio",
+        "mean ep. length",
+        "batched precision",
+    ):
+        table.add_column(col, justify="right")
+    for name in names:
+        r = res[name]
+        table.add_row(
+            name,
+            f"{r['batched_steps_per_s']:,.0f}",
+            f"{r['serial_steps_per_s']:,.0f}",
+            f"{r['ratio']:.1f}×",
+            f"{r['mean_episode_length']:.0f}",
+            r["batched_precision"],
+        )
+    out.print(table)
 
 
 def _sigterm(signum, frame):  # noqa: ARG001

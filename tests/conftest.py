@@ -44,3 +44,19 @@ def hopper_random(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("data") / "hopper-random.hdf5"
     save(build_dataset(get_env("hopper"), "random", 3000, seed=0, num_envs=4), path)
     return path
+
+
+@pytest.fixture(scope="session")
+def smoke_runs(hopper_random, tmp_path_factory) -> dict:
+    """One finished smoke run per model on the hopper random dataset."""
+    from dtbench.train.config import resolve_config
+    from dtbench.train.trainer import start_run
+
+    root = tmp_path_factory.mktemp("runs")
+    runs = {}
+    for model in ("dt", "ddt", "bc"):
+        cfg = resolve_config("smoke", model, 11, 3, {"steps": 20, "bf16": "off"})
+        tr, _ = start_run(hopper_random, cfg, root / model)
+        tr.finish(tr.train())
+        runs[model] = root / model
+    return runs
