@@ -168,3 +168,13 @@ def test_config_rejects_bad_values():
         ModelConfig(d_model=30, n_head=4)
     with pytest.raises(ValueError, match="context"):
         ModelConfig(context=0)
+
+
+@pytest.mark.parametrize("model", ALL)
+@pytest.mark.parametrize("variant", VARIANTS, ids=["plain", "gated", "sinusoidal"])
+def test_predict_last_equals_the_full_forward(model, variant):
+    net = make(model, **variant)
+    for n in (1, 4, K):
+        s, a, r, t = (v[:, :n] for v in inputs(n))
+        with torch.no_grad():
+            torch.testing.assert_close(net.predict_last(s, a, r, t), net(s, a, r, t)[:, -1])

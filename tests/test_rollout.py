@@ -51,6 +51,9 @@ class Probe(nn.Module):
         )
         return out
 
+    def predict_last(self, *inputs):
+        return self.forward(*inputs)[:, -1]
+
 
 def probe_policy(model=None):
     cfg = resolve_config("smoke", "dt", 11, 3, {"context": K})

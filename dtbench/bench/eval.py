@@ -71,7 +71,7 @@ def bench_eval(
             "serial_env_steps": serial_steps,
             "serial_episodes": n_serial,
             "mean_episode_length": float(batched.lengths.mean()),
-            "batched_precision": "bf16 autocast" if bf16 else "fp32",
+            "batched_precision": "bf16 weights" if bf16 else "fp32",
             "serial_precision": "fp32",
         }
     out["_setup"] = {

@@ -13,8 +13,8 @@ steps only the live ones.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
-from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,24 +53,29 @@ def check_env(policy: TrainedPolicy) -> EnvInfo:
 
 
 class _Forward:
-    """The policy's forward pass on normalized, scaled inputs; returns the last position."""
+    """The policy's action for the last step of each history (`predict_last`).
+
+    With bf16 the model runs on a bf16 copy of the weights rather than under autocast: at
+    evaluation there is no fp32 master to keep, and skipping the casts makes a forward about
+    1.5× faster on this CPU.
+    """
 
     def __init__(self, policy: TrainedPolicy, device: torch.device, bf16: bool) -> None:
-        self.model = policy.model.to(device).eval()
+        model = policy.model.eval()
+        self.dtype = torch.bfloat16 if bf16 else torch.float32
+        self.model = (copy.deepcopy(model) if bf16 else model).to(device, self.dtype)
         self.device = device
-        self.autocast = torch.autocast(device.type, dtype=torch.bfloat16) if bf16 else nullcontext()
 
     @torch.inference_mode()
     def __call__(self, states, actions, rtg, timesteps) -> np.ndarray:
-        d = self.device
-        with self.autocast:
-            out = self.model(
-                torch.as_tensor(states, device=d),
-                torch.as_tensor(actions, device=d),
-                torch.as_tensor(rtg, device=d),
-                torch.as_tensor(timesteps, device=d),
-            )
-        return out[:, -1].float().cpu().numpy()
+        d, dt = self.device, self.dtype
+        out = self.model.predict_last(
+            torch.as_tensor(states, device=d, dtype=dt),
+            torch.as_tensor(actions, device=d, dtype=dt),
+            torch.as_tensor(rtg, device=d, dtype=dt),
+            torch.as_tensor(timesteps, device=d),
+        )
+        return out.float().cpu().numpy()
 
 
 def run_slots(

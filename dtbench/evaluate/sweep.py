@@ -182,7 +182,7 @@ def run_sweep(
         "ref_max": env.ref_max,
         "ref_source": "D4RL d4rl/infos.py (gym v2 envs)",
         "max_episode_steps": max_steps or env.max_episode_steps,
-        "precision": "bf16 autocast" if half else "fp32",
+        "precision": "bf16 weights" if half else "fp32",
         "device": str(dev),
         "engine": "batched (one forward per env step for all live slots)",
         "ci": "95% percentile bootstrap of the mean over episodes, 10,000 resamples, seed 0",

@@ -66,6 +66,17 @@ class StateActionTransformer(nn.Module):
         if self.uses_rtg:
             self.norm.reset()
 
+    def _tokens(self, states, actions, timesteps) -> torch.Tensor:
+        b, k, _ = states.shape
+        time = self.timestep(timesteps)
+        return torch.stack(
+            (self.embed_state(states) + time, self.embed_action(actions) + time), dim=2
+        ).reshape(b, 2 * k, -1)  # s_1, a_1, s_2, ...
+
+    def _head(self, h: torch.Tensor, rtg: torch.Tensor) -> torch.Tensor:
+        h = self.norm(h, rtg) if self.uses_rtg else self.norm(h)
+        return self.predict_action(h)
+
     def forward(
         self,
         states: torch.Tensor,
@@ -75,10 +86,11 @@ class StateActionTransformer(nn.Module):
     ) -> torch.Tensor:
         """Predicted a_t for every step; step t sees s_<=t, a_<t and (DDT) R̂_t only."""
         b, k, _ = states.shape
-        time = self.timestep(timesteps)
-        tokens = torch.stack(
-            (self.embed_state(states) + time, self.embed_action(actions) + time), dim=2
-        ).reshape(b, 2 * k, -1)  # s_1, a_1, s_2, ...
-        h = self.backbone(tokens).reshape(b, k, 2, -1)[:, :, 0]
-        h = self.norm(h, rtg) if self.uses_rtg else self.norm(h)
-        return self.predict_action(h)
+        h = self.backbone(self._tokens(states, actions, timesteps)).reshape(b, k, 2, -1)
+        return self._head(h[:, :, 0], rtg)
+
+    def predict_last(self, states, actions, rtg, timesteps) -> torch.Tensor:
+        """a_t for the last step only, (B, act_dim): equal to forward(...)[:, -1]."""
+        tokens = self._tokens(states, actions, timesteps)[:, :-1]
+        h = self.backbone(tokens, last_only=True)[:, 0]
+        return self._head(h, rtg[:, -1])

@@ -37,6 +37,18 @@ class DecisionTransformer(nn.Module):
         scale_residual_projections(self, cfg.n_layer)
         self.timestep.init_table()
 
+    def _tokens(self, states, actions, rtg, timesteps) -> torch.Tensor:
+        b, k, _ = states.shape
+        time = self.timestep(timesteps)
+        return torch.stack(
+            (
+                self.embed_rtg(rtg) + time,
+                self.embed_state(states) + time,
+                self.embed_action(actions) + time,
+            ),
+            dim=2,
+        ).reshape(b, 3 * k, -1)  # R̂_1, s_1, a_1, R̂_2, ...
+
     def forward(
         self,
         states: torch.Tensor,  # (B, K, obs_dim), normalized
@@ -46,14 +58,11 @@ class DecisionTransformer(nn.Module):
     ) -> torch.Tensor:
         """Predicted a_t for every step, (B, K, act_dim); step t sees steps <= t only."""
         b, k, _ = states.shape
-        time = self.timestep(timesteps)
-        tokens = torch.stack(
-            (
-                self.embed_rtg(rtg) + time,
-                self.embed_state(states) + time,
-                self.embed_action(actions) + time,
-            ),
-            dim=2,
-        ).reshape(b, 3 * k, -1)  # R̂_1, s_1, a_1, R̂_2, ...
-        h = self.backbone(tokens).reshape(b, k, 3, -1)
+        h = self.backbone(self._tokens(states, actions, rtg, timesteps)).reshape(b, k, 3, -1)
         return self.predict_action(h[:, :, 1])
+
+    def predict_last(self, states, actions, rtg, timesteps) -> torch.Tensor:
+        """a_t for the last step only, (B, act_dim): equal to forward(...)[:, -1]. The last
+        action token (a placeholder at evaluation) is dropped, so s_t is the last token."""
+        tokens = self._tokens(states, actions, rtg, timesteps)[:, :-1]
+        return self.predict_action(self.backbone(tokens, last_only=True)[:, 0])
