@@ -342,6 +342,44 @@ def sweep_rtg(
     err.print(f"wrote {out_path}/sweep.csv, sweep.json, sweep.md, episodes.csv")
 
 
+behavior_app = typer.Typer(no_args_is_help=True, help="Train the behaviour policies (SAC).")
+app.add_typer(behavior_app, name="behavior")
+
+
+@behavior_app.command("train")
+def behavior_train(
+    env: str = typer.Argument(..., help="hopper, halfcheetah, walker2d"),
+    steps: int = typer.Option(None, help="total env steps [default: the recipe's 1,000,000]"),
+    seed: int = typer.Option(0, help="learner seed"),
+    work: Path = typer.Option(
+        None, help="training directory [default: $DTBENCH_HOME/behavior/ENV-seedS]"
+    ),
+) -> None:
+    """Train (or resume training) the SAC behaviour learner; checkpoints let it survive a stop."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from dtbench.behavior.sac import SACRecipe, train_behavior
+    from dtbench.envs import get_env
+
+    info = get_env(env)
+    if steps is not None and steps < 1:
+        raise UserError("--steps must be >= 1")
+    work = work or data_home().parent / "behavior" / f"{info.name}-seed{seed}"
+    recipe = SACRecipe(seed=seed, **({"total_steps": steps} if steps else {}))
+    progress = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("eval return {task.fields[ret]:.0f}"),
+        TextColumn("{task.fields[sps]:.0f} steps/s"),
+        TimeElapsedColumn(),
+        console=err,
+    )
+    with progress:
+        state = train_behavior(info, work, recipe, progress)
+    err.print(f"{work}: {state['steps_done']} steps, {state['wall_s'] / 60:.1f} min")
+
+
 bench_app = typer.Typer(no_args_is_help=True, help="Measure throughput against baselines.")
 app.add_typer(bench_app, name="bench")
 

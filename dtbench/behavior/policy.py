@@ -1,0 +1,83 @@
+"""The behaviour policies' actor: SB3 SAC's tanh-Gaussian MLP, without SB3.
+
+Collecting a dataset only needs the actor. Its weights are saved as safetensors (the shipped
+policies in datasets/policies/ are such files) and rolled out with numpy noise, so a seed
+reproduces the data exactly.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from dtbench.errors import UserError
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # SB3's clamp on the actor's log std
+
+
+class TanhGaussianActor(nn.Module):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...] = (256, 256)):
+        super().__init__()
+        layers: list[nn.Module] = []
+        d = obs_dim
+        for h in hidden:
+            layers += [nn.Linear(d, h), nn.ReLU()]
+            d = h
+        self.latent_pi = nn.Sequential(*layers)
+        self.mu = nn.Linear(d, act_dim)
+        self.log_std = nn.Linear(d, act_dim)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.latent_pi(obs)
+        return self.mu(h), self.log_std(h).clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def numpy_policy(self, rng: np.random.Generator, deterministic: bool = False):
+        """obs (E, obs_dim) -> actions: tanh(mu + std · ε) with ε ~ N(0, 1) drawn from `rng`
+        (D4RL rolled out sampled actions), or tanh(mu) when deterministic."""
+
+        @torch.inference_mode()
+        def act(obs: np.ndarray) -> np.ndarray:
+            mu, log_std = self(torch.as_tensor(obs, dtype=torch.float32))
+            mu, std = mu.numpy(), np.exp(log_std.numpy())
+            if deterministic:
+                return np.tanh(mu)
+            return np.tanh(mu + std * rng.standard_normal(mu.shape).astype(np.float32))
+
+        return act
+
+
+def actor_from_sb3(model) -> TanhGaussianActor:
+    """Copy an SB3 SAC model's actor weights into a TanhGaussianActor."""
+    src = model.policy.actor
+    obs_dim = src.latent_pi[0].in_features
+    hidden = tuple(m.out_features for m in src.latent_pi if isinstance(m, nn.Linear))
+    actor = TanhGaussianActor(obs_dim, src.mu.out_features, hidden)
+    actor.load_state_dict({k: v.detach().cpu().clone() for k, v in src.state_dict().items()})
+    return actor.eval()
+
+
+def save_actor(actor: TanhGaussianActor, path: Path) -> None:
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    save_file({k: v.contiguous() for k, v in actor.state_dict().items()}, tmp)
+    tmp.replace(path)
+
+
+def load_actor(path: Path) -> TanhGaussianActor:
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"behaviour policy {path} does not exist")
+    state = load_file(path)
+    linear = sorted(k for k in state if k.startswith("latent_pi.") and k.endswith(".weight"))
+    hidden = tuple(state[k].shape[0] for k in linear)
+    actor = TanhGaussianActor(state[linear[0]].shape[1], state["mu.weight"].shape[0], hidden)
+    actor.load_state_dict(state)
+    return actor.eval()
