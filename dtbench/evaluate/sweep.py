@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import re
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -128,6 +129,7 @@ def run_sweep(
     slot_episode = np.tile(np.arange(episodes), len(tgts))
     slot_seeds = seed + slot_episode
     half = use_bf16(bf16, dev)
+    t0 = time.perf_counter()
     res = run_slots(
         policy,
         slot_targets,
@@ -137,6 +139,7 @@ def run_sweep(
         max_steps=max_steps,
         progress=progress,
     )
+    wall = time.perf_counter() - t0
     table = summarize(
         tgts,
         slot_targets,
@@ -186,6 +189,9 @@ def run_sweep(
         "device": str(dev),
         "engine": "batched (one forward per env step for all live slots)",
         "ci": "95% percentile bootstrap of the mean over episodes, 10,000 resamples, seed 0",
+        "wall_s": wall,
+        "env_steps": int(res.lengths.sum()),
+        "env_steps_per_s": float(res.lengths.sum() / max(wall, 1e-9)),
         "created_at": utc_now(),
         "command_line": command_line(),
         "package_versions": package_versions(),

@@ -1,0 +1,252 @@
+"""The overfitting boundary of a response curve (docs/methods.md, "Boundary analysis").
+
+A response curve is one model on one dataset: achieved return against target return, with
+episodes from one or more training seeds. Everything here works in D4RL-normalized units
+(0 = random, 100 = expert) for both axes, so slopes compare across envs.
+
+Four shapes are fitted by least squares to the per-episode returns:
+    flat    y = c
+    linear  y = a + b·x
+    hinge   y = a + b·min(x, g)          rises, then stops at g (a plateau)
+    step    y = c₁ if x < g else c₂      jumps at g, flat on both sides
+and the one with the lowest BIC is kept. The curve is then classified:
+    erratic    the best shape leaves most of the between-target variation unexplained
+               (R² of the target means < 0.6) although that variation is real (lack-of-fit
+               F-test, p < 0.01);
+    ignores    the best shape is flat, or it rises by less than 10% of the tested target
+               range;
+    saturates  hinge or step with its breakpoint g* inside the tested range;
+    follows    otherwise (linear, or a breakpoint at the end of the range).
+g* gets a 95% CI from a hierarchical bootstrap: training seeds are resampled, then episodes
+within each (seed, target); the chosen shape is refitted on each resample.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+SHAPES = ("flat", "linear", "hinge", "step")
+N_PARAMS = {"flat": 1, "linear": 2, "hinge": 3, "step": 3}
+R2_ERRATIC = 0.6
+LOF_P = 0.01
+MIN_RISE = 0.10  # of the tested target range
+CONTROL_SLOPE = 0.25  # local slope (achieved per target) that still counts as controllable
+GRID = 200  # candidate breakpoints for the hinge
+
+
+@dataclass
+class Fit:
+    shape: str
+    params: dict[str, float]
+    sse: float
+    bic: float
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        p = self.params
+        if self.shape == "flat":
+            return np.full_like(x, p["c"], dtype=float)
+        if self.shape == "linear":
+            return p["a"] + p["b"] * x
+        if self.shape == "hinge":
+            return p["a"] + p["b"] * np.minimum(x, p["g"])
+        return np.where(x < p["g"], p["c1"], p["c2"])
+
+
+def _bic(sse: float, n: int, k: int) -> float:
+    return n * np.log(max(sse, 1e-12) / n) + (k + 1) * np.log(n)
+
+
+def _ols(cols: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
+    coef, *_ = np.linalg.lstsq(cols, y, rcond=None)
+    r = y - cols @ coef
+    return coef, float(r @ r)
+
+
+def fit_shape(shape: str, x: np.ndarray, y: np.ndarray) -> Fit:
+    """Least-squares fit of one shape to points (x, y); breakpoints by search."""
+    n = len(y)
+    ones = np.ones_like(x)
+    if shape == "flat":
+        c = float(y.mean())
+        sse = float(((y - c) ** 2).sum())
+        return Fit(shape, {"c": c}, sse, _bic(sse, n, 1))
+    if shape == "linear":
+        (a, b), sse = _ols(np.column_stack([ones, x]), y)
+        return Fit(shape, {"a": float(a), "b": float(b)}, sse, _bic(sse, n, 2))
+    xs = np.unique(x)
+    if shape == "hinge":
+        best = None
+        # g between the second-lowest and highest tested target: a hinge at the lowest
+        # target is a flat line, one at the highest a straight line
+        for g in np.linspace(xs[min(1, len(xs) - 1)], xs[-1], GRID):
+            (a, b), sse = _ols(np.column_stack([ones, np.minimum(x, g)]), y)
+            if best is None or sse < best[0]:
+                best = (sse, a, b, g)
+        sse, a, b, g = best
+        return Fit(shape, {"a": float(a), "b": float(b), "g": float(g)}, sse, _bic(sse, n, 3))
+    # step: breakpoints halfway between consecutive tested targets
+    best = None
+    for lo, hi in zip(xs[:-1], xs[1:], strict=True):
+        g = (lo + hi) / 2
+        left, right = y[x < g], y[x >= g]
+        sse = float(((left - left.mean()) ** 2).sum() + ((right - right.mean()) ** 2).sum())
+        if best is None or sse < best[0]:
+            best = (sse, float(left.mean()), float(right.mean()), g)
+    if best is None:  # a single tested target: no step is possible
+        return Fit(
+            shape, {"c1": float(y.mean()), "c2": float(y.mean()), "g": float(xs[0])}, np.inf, np.inf
+        )
+    sse, c1, c2, g = best
+    return Fit(shape, {"c1": c1, "c2": c2, "g": float(g)}, sse, _bic(sse, n, 3))
+
+
+def best_fit(x: np.ndarray, y: np.ndarray) -> tuple[Fit, dict[str, Fit]]:
+    fits = {s: fit_shape(s, x, y) for s in SHAPES}
+    return min(fits.values(), key=lambda f: f.bic), fits
+
+
+@dataclass
+class Boundary:
+    """What the report says about one response curve (normalized units unless noted)."""
+
+    classification: str  # follows | saturates | ignores | erratic
+    shape: str  # the fitted shape behind the class
+    g_star: float | None  # normalized target beyond which the model stops following
+    g_star_ci_low: float | None
+    g_star_ci_high: float | None
+    g_star_raw: float | None
+    g_star_of_dataset_best: float | None  # g* as a fraction of the dataset's best return
+    controllable_low: float | None  # targets over which the fitted local slope ≥ 0.25
+    controllable_high: float | None
+    slope: float  # OLS slope of achieved vs target over the tested range
+    spearman: float  # rank correlation of target and mean achieved
+    tracking_error: float  # mean |achieved − target| over targets (vs the oracle)
+    r2: float  # of the best shape, on the target means
+    lack_of_fit_p: float
+    rise: float  # fitted rise over the tested range, as a fraction of that range
+    n_targets: int
+    n_episodes: int
+    n_seeds: int
+    bootstrap_resamples: int
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _classify(best: Fit, fits: dict[str, Fit], x: np.ndarray, y: np.ndarray):
+    xs = np.unique(x)
+    means = np.array([y[x == v].mean() for v in xs])
+    counts = np.array([(x == v).sum() for v in xs])
+    pred = best.predict(xs)
+    ss_between = float((counts * (means - y.mean()) ** 2).sum())
+    ss_lof = float((counts * (means - pred) ** 2).sum())
+    ss_pe = float(sum(((y[x == v] - y[x == v].mean()) ** 2).sum() for v in xs))
+    df_lof = len(xs) - N_PARAMS[best.shape]
+    df_pe = len(y) - len(xs)
+    if df_lof > 0 and df_pe > 0 and ss_pe > 0:
+        p_lof = float(stats.f.sf((ss_lof / df_lof) / (ss_pe / df_pe), df_lof, df_pe))
+    else:
+        p_lof = 1.0 if ss_lof <= 1e-9 * max(ss_between, 1.0) else 0.0
+    r2 = 1.0 - ss_lof / ss_between if ss_between > 0 else 1.0
+    span = xs[-1] - xs[0]
+    rise = float((pred.max() - pred.min()) / span) if span > 0 else 0.0
+    if best.shape != "flat" and r2 < R2_ERRATIC and p_lof < LOF_P:
+        cls = "erratic"
+    elif best.shape == "flat" or rise < MIN_RISE:
+        cls = "ignores"
+    elif (
+        best.shape in ("hinge", "step")
+        and best.params["g"] < xs[-1] - 1e-9
+        and (best.shape == "step" or best.params["g"] > xs[0] + 1e-9)
+    ):
+        cls = "saturates"
+    else:
+        cls = "follows"
+    return cls, r2, p_lof, rise
+
+
+def _controllable(best: Fit, cls: str, xs: np.ndarray) -> tuple[float | None, float | None]:
+    if cls in ("ignores", "erratic"):
+        return None, None
+    if best.shape == "linear":
+        return (float(xs[0]), float(xs[-1])) if best.params["b"] >= CONTROL_SLOPE else (None, None)
+    if best.shape == "hinge":
+        if best.params["b"] >= CONTROL_SLOPE:
+            return float(xs[0]), float(min(best.params["g"], xs[-1]))
+        return None, None
+    return None, None  # a step: two levels, no range over which the target steers the return
+
+
+def _resample(df: pd.DataFrame, rng: np.random.Generator) -> pd.DataFrame:
+    seeds = df["seed"].unique()
+    picked = rng.choice(seeds, size=len(seeds), replace=True)
+    parts = []
+    for s in picked:
+        sub = df[df["seed"] == s]
+        for _, grp in sub.groupby("x"):
+            parts.append(grp.iloc[rng.integers(len(grp), size=len(grp))])
+    return pd.concat(parts)
+
+
+def analyze_curve(
+    episodes: pd.DataFrame,
+    ref_min: float,
+    ref_max: float,
+    dataset_best: float,
+    n_boot: int = 300,
+    seed: int = 0,
+) -> Boundary:
+    """Boundary analysis of one curve. `episodes` has columns seed, target, return (raw)."""
+    norm = 100.0 / (ref_max - ref_min)
+    df = pd.DataFrame(
+        {
+            "seed": episodes["seed"].to_numpy(),
+            "x": (episodes["target"].to_numpy() - ref_min) * norm,
+            "y": (episodes["return"].to_numpy() - ref_min) * norm,
+        }
+    )
+    x, y = df["x"].to_numpy(), df["y"].to_numpy()
+    best, fits = best_fit(x, y)
+    cls, r2, p_lof, rise = _classify(best, fits, x, y)
+    xs = np.unique(x)
+    means = np.array([y[x == v].mean() for v in xs])
+    slope = float(np.polyfit(xs, means, 1)[0]) if len(xs) > 1 else float("nan")
+    rho = float(stats.spearmanr(xs, means).statistic) if len(xs) > 2 else float("nan")
+    if not np.isfinite(rho):
+        rho = 0.0
+    g = ci_lo = ci_hi = None
+    if cls == "saturates":
+        g = best.params["g"]
+        rng = np.random.default_rng(seed)
+        gs = []
+        for _ in range(n_boot):
+            r = _resample(df, rng)
+            gs.append(fit_shape(best.shape, r["x"].to_numpy(), r["y"].to_numpy()).params["g"])
+        ci_lo, ci_hi = (float(v) for v in np.percentile(gs, [2.5, 97.5]))
+    lo, hi = _controllable(best, cls, xs)
+    g_raw = None if g is None else g / norm + ref_min
+    return Boundary(
+        classification=cls,
+        shape=best.shape,
+        g_star=g,
+        g_star_ci_low=ci_lo,
+        g_star_ci_high=ci_hi,
+        g_star_raw=g_raw,
+        g_star_of_dataset_best=None if g_raw is None else g_raw / dataset_best,
+        controllable_low=lo,
+        controllable_high=hi,
+        slope=slope,
+        spearman=rho,
+        tracking_error=float(np.abs(means - xs).mean()),
+        r2=float(r2),
+        lack_of_fit_p=p_lof,
+        rise=rise,
+        n_targets=len(xs),
+        n_episodes=len(df),
+        n_seeds=int(df["seed"].nunique()),
+        bootstrap_resamples=n_boot if cls == "saturates" else 0,
+    )

@@ -1,0 +1,77 @@
+"""The boundary method on synthetic curves whose answer is known."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dtbench.analysis.boundary import analyze_curve
+
+TARGETS = np.linspace(0, 120, 13)  # normalized = raw with ref_min 0, ref_max 100
+
+
+def curve(fn, noise=2.0, seeds=3, episodes=5, seed=0):
+    rng = np.random.default_rng(seed)
+    rows = []
+    for s in range(seeds):
+        for t in TARGETS:
+            for _ in range(episodes):
+                rows.append((s, t, fn(t) + rng.normal(0, noise)))
+    return pd.DataFrame(rows, columns=["seed", "target", "return"])
+
+
+def analyze(df, best=100.0):
+    return analyze_curve(df, ref_min=0.0, ref_max=100.0, dataset_best=best, n_boot=100)
+
+
+def test_linear_curve_follows():
+    b = analyze(curve(lambda t: 5 + 0.9 * t))
+    assert b.classification == "follows" and b.shape == "linear"
+    assert b.slope == pytest.approx(0.9, abs=0.05)
+    assert b.spearman > 0.95
+    assert (b.controllable_low, b.controllable_high) == (0.0, 120.0)
+    assert b.g_star is None
+    assert b.tracking_error == pytest.approx(np.mean(np.abs(5 - 0.1 * TARGETS)), abs=1.5)
+
+
+def test_hinge_at_half_saturates_there():
+    b = analyze(curve(lambda t: min(t, 60.0)))  # 60 = half of the 120 maximum target
+    assert b.classification == "saturates" and b.shape == "hinge"
+    assert b.g_star == pytest.approx(60, abs=3)
+    assert b.g_star_ci_low <= 60 <= b.g_star_ci_high
+    assert b.g_star_ci_high - b.g_star_ci_low < 15
+    assert b.g_star_of_dataset_best == pytest.approx(0.6, abs=0.03)
+    assert b.controllable_low == 0.0 and b.controllable_high == pytest.approx(60, abs=3)
+
+
+def test_step_at_half_is_a_jump_then_plateau():
+    b = analyze(curve(lambda t: 30.0 if t < 60 else 90.0))
+    assert b.classification == "saturates" and b.shape == "step"
+    assert b.g_star == pytest.approx(55, abs=5.01)  # halfway between the targets 50 and 60
+    assert b.g_star_ci_low <= b.g_star <= b.g_star_ci_high
+    assert b.controllable_low is None  # two levels: no range the target steers
+
+
+def test_flat_curve_ignores_the_target():
+    b = analyze(curve(lambda t: 40.0, noise=5.0))
+    assert b.classification == "ignores"
+    assert b.controllable_low is None and b.g_star is None
+    assert abs(b.slope) < 0.1
+
+
+def test_barely_reacting_curve_ignores_the_target():
+    b = analyze(curve(lambda t: 40.0 + 0.03 * t, noise=1.0))
+    assert b.classification == "ignores"
+
+
+def test_noisy_curve_is_erratic():
+    rng = np.random.default_rng(7)
+    jumps = dict(zip(TARGETS, rng.uniform(0, 100, len(TARGETS)), strict=True))
+    b = analyze(curve(lambda t: jumps[t], noise=2.0))
+    assert b.classification == "erratic"
+    assert b.r2 < 0.6 and b.lack_of_fit_p < 0.01
+
+
+def test_single_seed_and_bootstrap_are_reproducible():
+    df = curve(lambda t: min(t, 60.0), seeds=1)
+    a, b = analyze(df), analyze(df)
+    assert a == b and a.n_seeds == 1 and a.n_targets == 13 and a.n_episodes == 65
