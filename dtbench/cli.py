@@ -342,6 +342,29 @@ def sweep_rtg(
     err.print(f"wrote {out_path}/sweep.csv, sweep.json, sweep.md, episodes.csv")
 
 
+@app.command()
+def report(
+    inputs: list[Path] = typer.Argument(
+        ..., help="run directories, sweep directories, or folders holding them (a study)"
+    ),
+    out_dir: Path = typer.Option(Path("report"), "--out", "-o", help="report directory"),
+    bootstrap: int = typer.Option(300, help="bootstrap resamples for each boundary's CI"),
+    force: bool = typer.Option(False, "--force", help="replace an existing report directory"),
+) -> None:
+    """Boundaries, comparison tables and plots: report.md, report.html, tables/, figures/."""
+    from dtbench.fsutil import check_out_path
+    from dtbench.report import build, write_report
+
+    check_out_path(out_dir, force)
+    if bootstrap < 10:
+        raise UserError("--bootstrap must be >= 10")
+    r = build(list(inputs), n_boot=bootstrap)
+    write_report(r, out_dir, force=force)
+    for path, why in r.skipped:
+        err.print(f"skipped {path}: {why}")
+    err.print(f"wrote {out_dir}/report.md, report.html, tables/, figures/ ({len(r.curves)} curves)")
+
+
 behavior_app = typer.Typer(no_args_is_help=True, help="Train the behaviour policies (SAC).")
 app.add_typer(behavior_app, name="behavior")
 

@@ -1,0 +1,107 @@
+"""Gather the inputs of a report: runs, sweep directories, or folders holding them."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from dtbench.errors import UserError
+from dtbench.evaluate.sweep import Sweep, read_sweep
+
+VARIANT_KEYS = ("model", "context", "timestep_embedding", "residual")
+
+
+@dataclass
+class Item:
+    """One trained model with its sweep (and its training metrics, when the run is found)."""
+
+    sweep: Sweep
+    run_meta: dict[str, Any] | None
+    metrics: pd.DataFrame | None
+    source: str
+
+    @property
+    def p(self) -> dict[str, Any]:
+        return self.sweep.protocol
+
+    @property
+    def dataset_key(self) -> tuple[str, str, str]:
+        return (self.p["env_id"], self.p["dataset_level"], self.p["dataset_fingerprint"])
+
+    @property
+    def variant(self) -> tuple:
+        return tuple(self.p[k] for k in VARIANT_KEYS)
+
+
+@dataclass
+class Inputs:
+    items: list[Item] = field(default_factory=list)
+    skipped: list[tuple[str, str]] = field(default_factory=list)  # (path, why)
+
+
+def _read_metrics(run: Path) -> pd.DataFrame | None:
+    path = run / "metrics.csv"
+    if not path.is_file():
+        return None
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return pd.DataFrame(rows).astype(float) if rows else None
+
+
+def _run_of(sweep: Sweep, hint: Path | None) -> tuple[dict | None, pd.DataFrame | None]:
+    for run in (hint, Path(sweep.protocol.get("run", ""))):
+        if run is not None and (run / "run.json").is_file():
+            return json.loads((run / "run.json").read_text()), _read_metrics(run)
+    return None, None
+
+
+def collect_inputs(paths: list[Path]) -> Inputs:
+    """Each path: a run directory (its `sweep/` is used), a sweep directory, or a folder
+    searched for sweeps (a study). Runs without a sweep are listed as skipped."""
+    if not paths:
+        raise UserError("give at least one run, sweep or study directory")
+    found = Inputs()
+    seen: dict[str, str] = {}
+
+    def add(sweep_dir: Path, run_hint: Path | None, source: str) -> None:
+        s = read_sweep(sweep_dir)
+        key = str(Path(s.protocol.get("run", sweep_dir)))
+        if key in seen:
+            found.skipped.append((source, f"same run as {seen[key]}"))
+            return
+        seen[key] = source
+        meta, metrics = _run_of(s, run_hint)
+        found.items.append(Item(s, meta, metrics, source))
+
+    for p in map(Path, paths):
+        if not p.exists():
+            raise UserError(f"{p} does not exist")
+        if (p / "sweep.json").is_file() or p.name == "sweep.json":
+            add(p, None, str(p))
+        elif (p / "run.json").is_file():
+            if (p / "sweep" / "sweep.json").is_file():
+                add(p / "sweep", p, str(p))
+            else:
+                found.skipped.append((str(p), f"no sweep: run `dtbench sweep-rtg {p}` first"))
+        elif p.is_dir():
+            sweeps = sorted(q.parent for q in p.rglob("sweep.json"))
+            runs = sorted(q.parent for q in p.rglob("run.json"))
+            for run in runs:
+                if not any(s.is_relative_to(run) for s in sweeps):
+                    found.skipped.append((str(run), "no sweep"))
+            for s in sweeps:
+                parent = s.parent if (s.parent / "run.json").is_file() else None
+                add(s, parent, str(s))
+            if not sweeps and not runs:
+                raise UserError(f"{p} holds no runs or sweeps")
+        else:
+            raise UserError(f"{p} is neither a run, a sweep nor a directory of them")
+    if not found.items:
+        why = "; ".join(f"{a}: {b}" for a, b in found.skipped) or "nothing found"
+        raise UserError(f"no sweeps to report ({why})")
+    return found

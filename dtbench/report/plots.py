@@ -1,0 +1,148 @@
+"""The report's figures, each written as PNG and SVG."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: no display needed
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from dtbench.analysis.stats import bootstrap_ci  # noqa: E402
+from dtbench.report.tables import Curve  # noqa: E402
+
+
+def _save(fig, out: Path, name: str) -> list[Path]:
+    paths = []
+    for ext in ("png", "svg"):
+        p = out / f"{name}.{ext}"
+        fig.savefig(p, dpi=130 if ext == "png" else None, bbox_inches="tight")
+        paths.append(p)
+    plt.close(fig)
+    return paths
+
+
+def _grid(n: int):
+    cols = min(n, 3)
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 4.3 * rows), squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.set_visible(False)
+    return fig, axes.flat
+
+
+def _band(c: Curve) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean normalized return per target and a 95% CI band: across training seeds when there
+    are several, else across episodes."""
+    per_seed = c.per_seed_means()
+    if len(per_seed) >= 2:
+        cis = [bootstrap_ci(per_seed[:, j]) for j in range(per_seed.shape[1])]
+    else:
+        t = c.items[0].sweep.table
+        cis = list(zip(t["normalized_ci_low"], t["normalized_ci_high"], strict=True))
+    lo, hi = (np.array(v, float) for v in zip(*cis, strict=True))
+    return per_seed.mean(0), lo, hi
+
+
+def response_figure(curves: list[Curve], boundaries: dict, out: Path) -> list[Path]:
+    """Achieved vs target (normalized), one panel per dataset: the DT paper's Fig. 7 with the
+    oracle and dataset-best lines, CI bands, and each saturating curve's boundary g*."""
+    datasets = sorted({c.dataset for c in curves})
+    fig, axes = _grid(len(datasets))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, ds in zip(axes, datasets, strict=False):
+        cs = [c for c in curves if c.dataset == ds]
+        env = cs[0].env
+        x_all = np.concatenate([c.env.normalize(c.targets) for c in cs])
+        lim = (min(0.0, x_all.min()), x_all.max())
+        ax.plot(lim, lim, color="0.6", ls=":", lw=1.2, label="oracle (achieved = target)")
+        best = env.normalize(cs[0].p["dataset_best_return"])
+        ax.axhline(best, color="0.35", ls="--", lw=1.0, label="best episode in dataset")
+        for k, c in enumerate(cs):
+            col = colors[k % len(colors)]
+            x = env.normalize(c.targets)
+            mean, lo, hi = _band(c)
+            ax.plot(x, mean, "-o", ms=3.5, color=col, label=f"{c.label} ({len(c.items)} seeds)")
+            ax.fill_between(x, lo, hi, color=col, alpha=0.18, lw=0)
+            b = boundaries.get((c.dataset, c.label))
+            if b is not None and b.g_star is not None:
+                ax.axvline(b.g_star, color=col, ls="--", lw=1.0)
+                if b.g_star_ci_low is not None:
+                    ax.axvspan(b.g_star_ci_low, b.g_star_ci_high, color=col, alpha=0.07)
+        ax.set_title(ds)
+        ax.set_xlabel("target return (normalized)")
+        ax.set_ylabel("achieved return (normalized)")
+        ax.grid(alpha=0.25)
+        ax.legend(fontsize=7, loc="upper left")
+    fig.suptitle(
+        "Achieved vs target return (dashed verticals: boundary g*, shaded: its 95% CI)", fontsize=10
+    )
+    return _save(fig, out, "response")
+
+
+def loss_figure(curves: list[Curve], out: Path) -> list[Path]:
+    datasets = sorted({c.dataset for c in curves})
+    fig, axes = _grid(len(datasets))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    drew = False
+    for ax, ds in zip(axes, datasets, strict=False):
+        for k, c in enumerate(x for x in curves if x.dataset == ds):
+            for j, it in enumerate(c.items):
+                if it.metrics is None:
+                    continue
+                m = it.metrics
+                ax.plot(
+                    m["step"],
+                    m["loss"],
+                    color=colors[k % len(colors)],
+                    alpha=0.8,
+                    lw=1,
+                    label=c.label if j == 0 else None,
+                )
+                drew = True
+        ax.set_title(ds)
+        ax.set_xlabel("gradient step")
+        ax.set_ylabel("action MSE (training)")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.25)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    fig.suptitle("Training loss (one line per seed)", fontsize=10)
+    if not drew:
+        plt.close(fig)
+        return []
+    return _save(fig, out, "loss")
+
+
+def context_figure(scores, out: Path) -> list[Path]:
+    """Score against context length K for each model, per dataset (only when K varies)."""
+    if scores["context"].nunique() < 2:
+        return []
+    datasets = sorted(scores["dataset"].unique())
+    fig, axes = _grid(len(datasets))
+    for ax, ds in zip(axes, datasets, strict=False):
+        sub = scores[
+            (scores.dataset == ds)
+            & (scores.timestep_embedding == "lookup")
+            & (scores.residual == "plain")
+        ]
+        for model, g in sub.groupby("model"):
+            g = g.sort_values("context")
+            ax.errorbar(
+                g["context"],
+                g["score_mean"],
+                yerr=g["score_std"].fillna(0),
+                fmt="-o",
+                capsize=3,
+                label=model,
+            )
+        ax.set_xscale("log", base=2)
+        ax.set_title(ds)
+        ax.set_xlabel("context length K")
+        ax.set_ylabel("normalized score (± std over seeds)")
+        ax.grid(alpha=0.25)
+        ax.legend(fontsize=8)
+    fig.suptitle("Context length", fontsize=10)
+    return _save(fig, out, "context")

@@ -1,0 +1,184 @@
+import html.parser
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dtbench.envs import get_env
+from dtbench.errors import UserError
+from dtbench.evaluate.sweep import Sweep, summarize, write_sweep
+from dtbench.report import build, write_report
+
+HOPPER = get_env("hopper")
+
+
+def synthetic_sweep(out, model, train_seed, fn, level="medium-expert", noise=30.0):
+    """A sweep directory whose achieved returns follow fn(target) (raw units)."""
+    rng = np.random.default_rng(train_seed)
+    targets = np.linspace(0, 3600, 10)
+    ep_t = np.repeat(targets, 5)
+    rets = np.array([fn(t) for t in ep_t]) + rng.normal(0, noise, len(ep_t))
+    lengths = np.full(len(ep_t), 1000)
+    term = np.zeros(len(ep_t), bool)
+    table = summarize(targets, ep_t, rets, lengths, term, HOPPER, 3300.0, 1500.0)
+    eps = pd.DataFrame(
+        {
+            "target": ep_t,
+            "episode": np.tile(np.arange(5), 10),
+            "seed": np.tile(np.arange(5), 10),
+            "return": rets,
+            "normalized": HOPPER.normalize(rets),
+            "length": lengths,
+            "terminated": term,
+        }
+    )
+    protocol = {
+        "run": str(out),
+        "model": model,
+        "context": 20,
+        "timestep_embedding": "lookup",
+        "residual": "plain",
+        "train_seed": train_seed,
+        "train_steps": 100,
+        "checkpoint": "final",
+        "env_id": "Hopper-v5",
+        "dataset_level": level,
+        "dataset_fingerprint": f"sha256:{level}",
+        "dataset_best_return": 3300.0,
+        "dataset_mean_return": 1500.0,
+        "targets": [float(t) for t in targets],
+        "episodes_per_target": 5,
+        "precision": "fp32",
+        "env_steps_per_s": 1000.0,
+        "ref_min": HOPPER.ref_min,
+        "ref_max": HOPPER.ref_max,
+        "ref_source": "D4RL",
+        "reset_seeds": "0..4",
+        "device": "cpu",
+        "ci": "bootstrap",
+    }
+    write_sweep(Sweep(protocol, table, eps), out)
+    return out
+
+
+def test_report_finds_boundaries_and_writes_every_artifact(tmp_path):
+    for s in range(3):
+        synthetic_sweep(tmp_path / "in" / f"dt-{s}", "dt", s, lambda t: min(t, 1800.0))
+        synthetic_sweep(tmp_path / "in" / f"bc-{s}", "bc", s, lambda t: 1200.0)
+        synthetic_sweep(
+            tmp_path / "in" / f"ddt-{s}", "ddt", s, lambda t: 0.9 * t, level="medium-replay"
+        )
+    r = build([tmp_path / "in"], n_boot=50)
+    b = r.boundaries.set_index("label")
+    me = r.boundaries[r.boundaries.dataset == "hopper-medium-expert"].set_index("label")
+    assert me.loc["dt K=20", "classification"] == "saturates"
+    g = me.loc["dt K=20", "g_star_raw"]
+    assert abs(g - 1800) < 150
+    assert me.loc["bc K=20", "classification"] == "ignores"
+    assert b.loc["ddt K=20", "classification"] == "follows"
+    s = r.scores.set_index("label")
+    assert s.loc["dt K=20", "seeds"] == 3 and s.loc["dt K=20", "score_target"] == 3600.0
+    assert np.isfinite(s.loc["dt K=20", "score_ci_low"])
+    out = write_report(r, tmp_path / "rep")
+    for f in (
+        "report.md",
+        "report.html",
+        "tables/scores.csv",
+        "tables/ablations.csv",
+        "tables/boundaries.csv",
+        "tables/cost.csv",
+        "figures/response.png",
+        "figures/response.svg",
+    ):
+        assert (out / f).is_file(), f
+    md = (out / "report.md").read_text()
+    assert "## Protocol" in md and "saturates" in md and "3600" in md
+
+
+class _Tags(html.parser.HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.srcs, self.links, self.open = [], [], []
+
+    def handle_starttag(self, tag, attrs):
+        d = dict(attrs)
+        if "src" in d:
+            self.srcs.append(d["src"])
+        if tag == "link" or ("href" in d and tag != "a"):
+            self.links.append(d)
+
+
+def test_html_is_self_contained(tmp_path):
+    synthetic_sweep(tmp_path / "in" / "dt-0", "dt", 0, lambda t: min(t, 1800.0))
+    out = write_report(build([tmp_path / "in"], n_boot=20), tmp_path / "rep")
+    text = (out / "report.html").read_text()
+    p = _Tags()
+    p.feed(text)
+    assert p.srcs and all(s.startswith("data:image/png;base64,") for s in p.srcs)
+    assert not p.links
+    assert "http://" not in text and "https://" not in text
+
+
+def test_report_cli_on_smoke_runs(cli, smoke_runs, tmp_path):
+    for model in ("dt", "ddt"):
+        r = cli(
+            "sweep-rtg",
+            smoke_runs[model],
+            "--episodes",
+            2,
+            "--targets",
+            "0:1.2:4",
+            "--max-steps",
+            30,
+            "--out",
+            tmp_path / "sweeps" / model,
+        )
+        assert r.code == 0, r.err
+    r = cli(
+        "report",
+        tmp_path / "sweeps" / "dt",
+        tmp_path / "sweeps" / "ddt",
+        smoke_runs["bc"],
+        "--out",
+        tmp_path / "rep",
+        "--bootstrap",
+        20,
+    )
+    assert r.code == 0, r.err
+    assert "skipped" in r.err and "no sweep" in r.err
+    assert (tmp_path / "rep" / "figures" / "loss.png").is_file()  # runs found via the protocol
+    cost = pd.read_csv(tmp_path / "rep" / "tables" / "cost.csv")
+    assert cost["parameters"].notna().all()
+    r = cli("report", tmp_path / "sweeps" / "dt", "--out", tmp_path / "rep")
+    assert r.code == 2 and "--force" in r.err
+
+
+def test_report_errors(cli, tmp_path, smoke_runs):
+    (tmp_path / "empty").mkdir()
+    for args, message in [
+        (["report", tmp_path / "missing"], "does not exist"),
+        (["report", tmp_path / "empty", "--out", tmp_path / "r1"], "holds no runs or sweeps"),
+        (["report", smoke_runs["bc"], "--out", tmp_path / "r2"], "no sweeps to report"),
+    ]:
+        r = cli(*args)
+        assert r.code == 2 and message in r.err, (args, r.err)
+    assert not (tmp_path / "r1").exists()
+
+
+def test_mismatched_targets_are_skipped(tmp_path):
+    synthetic_sweep(tmp_path / "in" / "a", "dt", 0, lambda t: t)
+    b = synthetic_sweep(tmp_path / "in" / "b", "dt", 1, lambda t: t)
+    doc = json.loads((b / "sweep.json").read_text())
+    doc["protocol"]["targets"] = doc["protocol"]["targets"][::-1]
+    (b / "sweep.json").write_text(json.dumps(doc))
+    r = build([tmp_path / "in"], n_boot=10)
+    assert len(r.curves) == 1 and len(r.curves[0].items) == 1
+    assert any("targets or episodes differ" in why for _, why in r.skipped)
+
+
+def test_unknown_input_kind(tmp_path):
+    f = tmp_path / "x.txt"
+    f.write_text("x")
+    with pytest.raises(UserError, match="neither a run"):
+        build([f])
