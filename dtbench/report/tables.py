@@ -191,4 +191,5 @@ def ablation_table(scores: pd.DataFrame) -> pd.DataFrame:
     wide = scores.assign(cell=cell).pivot_table(
         index="dataset", columns="label", values="cell", aggfunc="first"
     )
+    wide.columns.name = None
     return wide.fillna("")
