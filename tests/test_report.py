@@ -1,5 +1,7 @@
 import html.parser
 import json
+import shutil
+import subprocess
 
 import numpy as np
 import pandas as pd
@@ -182,3 +184,32 @@ def test_unknown_input_kind(tmp_path):
     f.write_text("x")
     with pytest.raises(UserError, match="neither a run"):
         build([f])
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="needs Debian's chromium")
+def test_html_renders_in_headless_chromium(tmp_path):
+    for s in range(2):
+        synthetic_sweep(tmp_path / "in" / f"dt-{s}", "dt", s, lambda t: min(t, 1800.0))
+    out = write_report(build([tmp_path / "in"], n_boot=20), tmp_path / "rep")
+    shot = tmp_path / "shot.png"
+    subprocess.run(
+        [
+            "chromium",
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            f"--user-data-dir={tmp_path / 'profile'}",
+            "--window-size=1200,1800",
+            f"--screenshot={shot}",
+            (out / "report.html").as_uri(),
+        ],
+        capture_output=True,
+        timeout=120,
+        check=False,
+    )
+    assert shot.is_file() and shot.stat().st_size > 50_000  # a page with tables and figures
