@@ -65,6 +65,17 @@ def collect(
         None, "--out", "-o", help="output file [default: $DTBENCH_HOME/datasets/ENV-LEVEL-v5.hdf5]"
     ),
     num_envs: int = typer.Option(8, "--num-envs", help="parallel sub-envs in the vector env"),
+    learner: Path = typer.Option(
+        None,
+        help="medium-replay: the learner directory holding the "
+        "replay buffer [default: $DTBENCH_HOME/behavior/ENV-seedS]",
+    ),
+    retrain: bool = typer.Option(
+        False,
+        "--retrain",
+        help="retrain the behaviour policies from "
+        "scratch with the recipe (hours) instead of the shipped ones",
+    ),
     force: bool = typer.Option(False, "--force", help="replace an existing output file"),
 ) -> None:
     """Build a D4RL-style dataset by rolling out a behaviour policy."""
@@ -76,19 +87,39 @@ def collect(
     info = get_env(env)
     check_level(level)
     n = default_transitions(level) if transitions is None else transitions
-    if n <= 0:
+    if n is not None and n <= 0:
         raise UserError(f"--transitions must be positive, got {n}")
     if num_envs <= 0:
         raise UserError(f"--num-envs must be positive, got {num_envs}")
     path = out_path or default_dataset_path(info.name, level)
     check_out_path(path, force)
+    if retrain and level != "random":
+        learner = _retrain(info, seed)
     with progress_bar() as progress:
-        t = build_dataset(info, level, n, seed=seed, num_envs=num_envs, progress=progress)
+        t = build_dataset(
+            info, level, n, seed=seed, num_envs=num_envs, progress=progress, learner_dir=learner
+        )
     save(t, path)
     err.print(
         f"wrote {path}: {t.num_transitions} transitions, {t.num_episodes} episodes, "
         f"mean return {t.episode_returns.mean():.1f}"
     )
+
+
+def _retrain(info, seed: int) -> Path:
+    """Run the behaviour recipe from scratch into $DTBENCH_HOME, select its policies there and
+    point this process at them. Resumable: a second run continues the same training."""
+    from dtbench.behavior.sac import SACRecipe, train_behavior
+    from dtbench.behavior.shipped import select_policies
+
+    home = data_home().parent
+    work = home / "behavior" / f"{info.name}-seed{seed}-retrain"
+    with progress_bar() as progress:
+        train_behavior(info, work, SACRecipe(seed=seed), progress)
+    out = home / "policies"
+    select_policies(info, work, out / info.name)
+    os.environ["DTBENCH_POLICIES"] = str(out)
+    return work
 
 
 @app.command()
@@ -401,6 +432,30 @@ def behavior_train(
     with progress:
         state = train_behavior(info, work, recipe, progress)
     err.print(f"{work}: {state['steps_done']} steps, {state['wall_s'] / 60:.1f} min")
+
+
+@behavior_app.command("select")
+def behavior_select(
+    env: str = typer.Argument(..., help="hopper, halfcheetah, walker2d"),
+    work: Path = typer.Option(
+        None, help="learner directory [default: $DTBENCH_HOME/behavior/ENV-seed0]"
+    ),
+    out_dir: Path = typer.Option(None, "--out", help="[default: datasets/policies/ENV]"),
+    episodes: int = typer.Option(20, help="fresh episodes to measure each candidate"),
+) -> None:
+    """Pick the expert and medium snapshots of a learner and write them with their card."""
+    from dtbench.behavior.levels import default_learner_dir
+    from dtbench.behavior.shipped import select_policies
+    from dtbench.envs import get_env
+
+    info = get_env(env)
+    card = select_policies(info, work or default_learner_dir(info), out_dir, episodes)
+    for name in ("expert", "medium"):
+        c = card[name]
+        err.print(
+            f"{name}: step {c['step']}, return {c['return_mean']:.0f} ± "
+            f"{c['return_std']:.0f} ({c['normalized']:.1f} normalized)"
+        )
 
 
 bench_app = typer.Typer(no_args_is_help=True, help="Measure throughput against baselines.")

@@ -2,19 +2,24 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 
 from dtbench.behavior.rollouts import collect
+from dtbench.behavior.shipped import load_level_actor, read_card, replay_transitions
 from dtbench.data.format import Trajectories
 from dtbench.envs import EnvInfo, check_level
 from dtbench.errors import UserError
 from dtbench.provenance import command_line, package_versions, utc_now
 
-DEFAULT_TRANSITIONS = {"medium-expert": 2_000_000}
+# medium-replay: None = every transition seen before the medium snapshot
+DEFAULT_TRANSITIONS: dict[str, int | None] = {"medium-expert": 2_000_000, "medium-replay": None}
 DEFAULT_NUM_ENVS = 8
 
 
-def default_transitions(level: str) -> int:
+def default_transitions(level: str) -> int | None:
     return DEFAULT_TRANSITIONS.get(level, 1_000_000)
 
 
@@ -24,36 +29,87 @@ def uniform_random_policy(act_dim: int, seed: int):
     return lambda obs: rng.uniform(-1.0, 1.0, size=(len(obs), act_dim)).astype(np.float32)
 
 
+def _cut(arrays: dict[str, np.ndarray], n: int) -> dict[str, np.ndarray]:
+    """The first n transitions; an episode cut short becomes a timeout."""
+    out = {k: v[:n].copy() for k, v in arrays.items()}
+    if not (out["terminals"][-1] or out["timeouts"][-1]):
+        out["timeouts"][-1] = True
+    return out
+
+
+def default_learner_dir(env: EnvInfo, seed: int = 0) -> Path:
+    home = Path(os.environ.get("DTBENCH_HOME", Path.home() / ".dtbench"))
+    return home / "behavior" / f"{env.name}-seed{seed}"
+
+
 def build_dataset(
     env: EnvInfo,
     level: str,
-    transitions: int,
+    transitions: int | None,
     seed: int = 0,
     num_envs: int = DEFAULT_NUM_ENVS,
     progress=None,
+    learner_dir: Path | None = None,
 ) -> Trajectories:
-    """Roll out the level's behaviour policy and return the dataset with its provenance."""
+    """Roll out the level's behaviour policy and return the dataset with its provenance.
+
+    random: uniform actions. medium / expert: the shipped SAC actor, actions sampled from
+    its tanh-Gaussian (as D4RL did). medium-expert: N/2 medium transitions (seed S) followed
+    by N/2 expert ones (seed S+1). medium-replay: the first N transitions the learner saw
+    before its medium snapshot (all of them by default), in the order it saw them.
+    """
     check_level(level)
-    if transitions <= 0:
-        raise UserError(f"--transitions must be positive, got {transitions}")
-    if level != "random":
-        raise UserError(
-            f"level '{level}' needs the trained behaviour policies, which this version of "
-            "dtbench does not ship yet; only 'random' can be collected"
+    n = default_transitions(level) if transitions is None else transitions
+    if n is not None and n <= 0:
+        raise UserError(f"--transitions must be positive, got {n}")
+    desc = f"{env.name} {level}"
+    attrs: dict = {"seed": seed, "num_envs": num_envs}
+    if level == "random":
+        policy = uniform_random_policy(env.act_dim, seed)
+        arrays = collect(env, policy, n, seed, num_envs, progress, desc)
+        attrs["behavior_policy"] = "uniform-random"
+    elif level in ("medium", "expert"):
+        actor, info = load_level_actor(env, level)
+        policy = actor.numpy_policy(np.random.default_rng(seed))
+        arrays = collect(env, policy, n, seed, num_envs, progress, desc)
+        attrs.update(
+            behavior_policy=f"sac-{level} (learner step {info['step']})",
+            behavior_policy_return=info["return_mean"],
         )
-    policy = uniform_random_policy(env.act_dim, seed)
-    arrays = collect(env, policy, transitions, seed, num_envs, progress, f"{env.name} {level}")
+    elif level == "medium-expert":
+        parts = []
+        for i, which in enumerate(("medium", "expert")):
+            actor, info = load_level_actor(env, which)
+            policy = actor.numpy_policy(np.random.default_rng(seed + i))
+            size = n // 2 if i == 0 else n - n // 2
+            parts.append(
+                collect(env, policy, size, seed + i, num_envs, progress, f"{desc} ({which})")
+            )
+            attrs[f"behavior_policy_{which}_return"] = info["return_mean"]
+        arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        attrs.update(behavior_policy="sac-medium then sac-expert", medium_transitions=n // 2)
+    else:  # medium-replay
+        card = read_card(env)
+        step = int(card["medium"]["step"])
+        work = learner_dir or default_learner_dir(env, int(card["seed"]))
+        arrays = replay_transitions(work, step)
+        # the episode running at the cut (the medium step, or N) becomes a timeout
+        arrays = _cut(arrays, min(n or step, step))
+        attrs.update(
+            behavior_policy=f"sac replay buffer up to the medium snapshot (step {step})",
+            learner_dir=str(work),
+        )
+    if level != "random":
+        attrs["measured_expert_return"] = read_card(env)["expert"]["return_mean"]
     t = Trajectories(**arrays, env_id=env.env_id, level=level)
-    returns = t.episode_returns
-    t.attrs = {
-        "behavior_policy": "uniform-random",
-        "behavior_return_mean": float(returns.mean()),
-        "measured_random_return": float(returns.mean()),
-        "seed": seed,
-        "num_envs": num_envs,
-        "collected_at": utc_now(),
-        "command_line": command_line(),
-        "dtbench_version": package_versions()["dtbench"],
-        "package_versions": package_versions(),
-    }
+    attrs.update(
+        behavior_return_mean=float(t.episode_returns.mean()),
+        collected_at=utc_now(),
+        command_line=command_line(),
+        dtbench_version=package_versions()["dtbench"],
+        package_versions=package_versions(),
+    )
+    if level == "random":
+        attrs["measured_random_return"] = attrs["behavior_return_mean"]
+    t.attrs = attrs
     return t
