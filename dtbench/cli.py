@@ -396,6 +396,63 @@ def report(
     err.print(f"wrote {out_dir}/report.md, report.html, tables/, figures/ ({len(r.curves)} curves)")
 
 
+def _cells_table(cells: dict[str, dict]):
+    from rich.table import Table
+
+    colors = {"done": "green", "failed": "red", "running": "yellow", "queued": "cyan"}
+    table = Table(title="study cells")
+    for col in ("cell", "state", "detail"):
+        table.add_column(col)
+    for name, c in cells.items():
+        st = c.get("status", "pending")
+        detail = c.get("error") or c.get("resumed") or ""
+        if c.get("wall_s") and st == "done":
+            detail = f"{detail} ({c['wall_s']:.0f} s)"
+        table.add_row(name, f"[{colors.get(st, 'white')}]{st}[/]", detail)
+    return table
+
+
+@app.command()
+def study(
+    name: str = typer.Argument(None, help="a shipped study (see --list) or a study .toml file"),
+    executor: str = typer.Option("local", help="local (processes on this machine) or ray"),
+    address: str = typer.Option(None, help="Ray cluster address [default: start a local Ray]"),
+    out_dir: Path = typer.Option(
+        None, "--out", "-o", help="study directory [default: studies/NAME]"
+    ),
+    list_: bool = typer.Option(False, "--list", help="list the shipped studies"),
+) -> None:
+    """Run a grid end to end: datasets, training, sweeps, report; resumable."""
+    from rich.live import Live
+
+    from dtbench.study.runner import run_study, write_study_report
+    from dtbench.study.spec import load_study, shipped_studies
+
+    if list_:
+        for key, path in sorted(shipped_studies().items()):
+            s = load_study(str(path))
+            out.print(f"[bold]{key}[/] ({len(s.cells)} cells): {s.description}")
+        return
+    if name is None:
+        raise UserError("give a study name or file (dtbench study --list shows the shipped ones)")
+    if executor not in ("local", "ray"):
+        raise UserError(f"unknown executor '{executor}': local or ray")
+    s = load_study(name)
+    target = out_dir or Path("studies") / s.name
+    err.print(f"study {s.name}: {len(s.cells)} cells, {len(s.datasets)} datasets -> {target}")
+    with Live(_cells_table({}), console=err, refresh_per_second=4, transient=False) as live:
+        cells = run_study(s, target, executor, address, live=lambda c: live.update(_cells_table(c)))
+    rep = write_study_report(s, target)
+    failed = [k for k, c in cells.items() if c.get("status") != "done"]
+    if rep is not None:
+        err.print(f"report: {rep / 'report.md'}")
+    for k in failed:
+        err.print(f"[red]failed[/] {k}: {cells[k].get('error')}")
+    err.print(f"{len(cells) - len(failed)}/{len(cells)} cells done")
+    if failed:
+        raise typer.Exit(1)
+
+
 behavior_app = typer.Typer(no_args_is_help=True, help="Train the behaviour policies (SAC).")
 app.add_typer(behavior_app, name="behavior")
 

@@ -215,9 +215,9 @@ def analyze_curve(
     xs = np.unique(x)
     means = np.array([y[x == v].mean() for v in xs])
     slope = float(np.polyfit(xs, means, 1)[0]) if len(xs) > 1 else float("nan")
-    rho = float(stats.spearmanr(xs, means).statistic) if len(xs) > 2 else float("nan")
-    if not np.isfinite(rho):
-        rho = 0.0
+    # a constant curve has no rank order: report no correlation rather than NaN
+    varies = len(xs) > 2 and np.ptp(means) > 0
+    rho = float(stats.spearmanr(xs, means).statistic) if varies else 0.0
     g = ci_lo = ci_hi = None
     if cls == "saturates":
         g = best.params["g"]

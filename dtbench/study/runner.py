@@ -1,0 +1,258 @@
+"""Run a study: build its datasets, train and sweep every cell, write the report.
+
+    OUT/study.toml        the study file as run
+    OUT/datasets/ENV-LEVEL.hdf5
+    OUT/runs/CELL/        each cell's run directory, with its sweep in CELL/sweep/
+    OUT/study.json        each cell's state (done / failed with its error), updated live
+    OUT/report/           the report of the whole study
+
+Restarting a study skips finished cells, resumes interrupted training from its checkpoint
+(exactly, so the results equal an uninterrupted study's) and redoes missing sweeps.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from dtbench.errors import UserError
+from dtbench.provenance import utc_now
+from dtbench.study.spec import Cell, Study
+
+STATE = "study.json"
+
+
+def prepare_datasets(study: Study, out: Path, progress=None) -> dict[str, Path]:
+    """Collect each (env, level) dataset once; reuse a valid file made with the same seed
+    and size."""
+    from dtbench.behavior.levels import build_dataset
+    from dtbench.data.format import load, save
+    from dtbench.envs import get_env
+
+    paths = {}
+    for env_name, level in study.datasets:
+        path = out / "datasets" / f"{env_name}-{level}.hdf5"
+        if path.exists():
+            try:
+                t = load(path)
+                same = t.attrs.get("seed") == study.data_seed and (
+                    study.transitions is None or t.num_transitions == study.transitions
+                )
+            except UserError:
+                same = False
+            if not same:
+                path.unlink()
+        if not path.exists():
+            t = build_dataset(
+                get_env(env_name), level, study.transitions, seed=study.data_seed, progress=progress
+            )
+            save(t, path)
+        paths[f"{env_name}-{level}"] = path
+    return paths
+
+
+def cell_job(study: Study, cell: Cell, dataset: Path, run: Path) -> dict[str, Any]:
+    """Everything a worker needs to run one cell, as plain data (it crosses processes)."""
+    from dtbench.envs import get_env
+    from dtbench.train.config import resolve_config
+
+    env = get_env(cell.env)
+    kv: dict[str, Any] = {
+        **study.overrides,
+        **dict(cell.variant),
+        "seed": cell.seed,
+        "threads": study.threads_per_cell,
+    }
+    if cell.context is not None:
+        kv["context"] = cell.context
+    if study.steps is not None:
+        kv["steps"] = study.steps
+    cfg = resolve_config(study.preset, cell.model, env.obs_dim, env.act_dim, kv)
+    return {
+        "cell": cell.name,
+        "run": str(run),
+        "dataset": str(dataset),
+        "config": cfg.to_dict(),
+        "targets": study.targets,
+        "episodes": study.episodes,
+        "max_steps": study.max_steps,
+        "threads": study.threads_per_cell,
+    }
+
+
+def run_cell(job: dict[str, Any]) -> dict[str, Any]:
+    """Train (or resume) and sweep one cell. Never raises: failures come back as data."""
+    import torch
+
+    from dtbench.evaluate.sweep import run_sweep, write_sweep
+    from dtbench.train.config import TrainConfig
+    from dtbench.train.rundir import WEIGHTS, read_run
+    from dtbench.train.trainer import resume_run, start_run
+
+    t0 = time.perf_counter()
+    run = Path(job["run"])
+    try:
+        torch.set_num_threads(job["threads"])
+        cfg = TrainConfig.from_dict(job["config"])
+        sweep_done = (run / "sweep" / "sweep.json").is_file()
+        if (run / "run.json").is_file():
+            meta = read_run(run)
+            if TrainConfig.from_dict(meta["config"]) != cfg:
+                raise UserError(f"{run} holds a run with another config than the study's cell")
+            if meta.get("status") == "finished" and (run / WEIGHTS).is_file():
+                if sweep_done:
+                    return {
+                        "status": "done",
+                        "resumed": "nothing to do",
+                        "wall_s": time.perf_counter() - t0,
+                    }
+                tr = None
+            else:
+                tr, _ = resume_run(run, Path(job["dataset"]))
+                how = f"resumed at step {tr.step}"
+        else:
+            if run.exists():
+                shutil.rmtree(run)  # a directory without run.json holds nothing to resume
+            tr, _ = start_run(Path(job["dataset"]), cfg, run)
+            how = "started"
+        if tr is not None:
+            tr.finish(tr.train())
+        else:
+            how = "trained before"
+        s = run_sweep(run, job["targets"], job["episodes"], max_steps=job["max_steps"])
+        write_sweep(s, run / "sweep", force=True)
+        return {"status": "done", "resumed": how, "wall_s": time.perf_counter() - t0}
+    except UserError as e:
+        return {"status": "failed", "error": str(e), "wall_s": time.perf_counter() - t0}
+    except Exception as e:  # a bug in a cell must not stop the other cells
+        tb = traceback.format_exception_only(type(e), e)[-1].strip()
+        return {"status": "failed", "error": tb, "wall_s": time.perf_counter() - t0}
+
+
+class StateFile:
+    def __init__(self, out: Path, study: Study) -> None:
+        self.path = out / STATE
+        old = json.loads(self.path.read_text()).get("cells", {}) if self.path.exists() else {}
+        self.cells: dict[str, dict] = {
+            c.name: {
+                "status": "pending",
+                **{k: v for k, v in old.get(c.name, {}).items() if k != "status"},
+            }
+            for c in study.cells
+        }
+        self.study = study
+        self.write()
+
+    def update(self, name: str, **kw) -> None:
+        self.cells[name].update(kw, updated_at=utc_now())
+        self.write()
+
+    def write(self) -> None:
+        tmp = self.path.with_name(f".{STATE}.tmp-{os.getpid()}")
+        tmp.write_text(
+            json.dumps(
+                {"name": self.study.name, "source": self.study.source, "cells": self.cells},
+                indent=2,
+            )
+            + "\n"
+        )
+        os.replace(tmp, self.path)
+
+
+def local_executor(jobs: list[dict], threads: int, on_event: Callable) -> None:
+    """Cells in parallel processes, as many as the cores allow at `threads` each."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing import get_context
+
+    workers = max(1, min(len(jobs), (os.cpu_count() or 1) // threads))
+    if workers == 1:
+        for job in jobs:
+            on_event(job["cell"], {"status": "running"})
+            on_event(job["cell"], run_cell(job))
+        return
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        futures = {}
+        for job in jobs:
+            futures[pool.submit(run_cell, job)] = job["cell"]
+            on_event(job["cell"], {"status": "queued"})
+        for f in as_completed(futures):
+            on_event(futures[f], f.result())
+
+
+def ray_executor(
+    jobs: list[dict], threads: int, on_event: Callable, address: str | None = None
+) -> None:
+    """Cells as Ray tasks, each asking for `threads` CPUs. The study directory must be
+    visible to the workers (one machine, or a shared filesystem)."""
+    try:
+        import ray
+    except ImportError:
+        raise UserError("--executor ray needs Ray: pip install 'dtbench[ray]'") from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(
+            address=address, include_dashboard=False, log_to_driver=False, configure_logging=False
+        )
+    try:
+        task = ray.remote(num_cpus=threads, max_retries=0)(run_cell)
+        refs = {task.remote(job): job["cell"] for job in jobs}
+        for name in refs.values():
+            on_event(name, {"status": "queued"})
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for ref in ready:
+                on_event(refs[ref], ray.get(ref))
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def run_study(
+    study: Study, out: Path, executor: str = "local", address: str | None = None, live=None
+) -> dict[str, dict]:
+    """The whole study; returns each cell's final state."""
+    out = Path(out)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    if Path(study.source).resolve() != (out / "study.toml").resolve():
+        shutil.copyfile(study.source, out / "study.toml")
+    state = StateFile(out, study)
+    datasets = prepare_datasets(study, out)
+
+    def on_event(name: str, info: dict) -> None:
+        state.update(name, **info)
+        if live is not None:
+            live(state.cells)
+
+    jobs = []
+    for c in study.cells:
+        try:
+            jobs.append(cell_job(study, c, datasets[c.dataset], out / "runs" / c.name))
+        except UserError as e:  # a cell whose config is invalid fails alone
+            on_event(c.name, {"status": "failed", "error": str(e)})
+
+    if live is not None:
+        live(state.cells)
+    if executor == "local":
+        local_executor(jobs, study.threads_per_cell, on_event)
+    elif executor == "ray":
+        ray_executor(jobs, study.threads_per_cell, on_event, address)
+    else:
+        raise UserError(f"unknown executor '{executor}': local or ray")
+    return state.cells
+
+
+def write_study_report(study: Study, out: Path) -> Path | None:
+    from dtbench.report import build, write_report
+
+    try:
+        r = build([out / "runs"], n_boot=study.bootstrap)
+    except UserError:
+        return None  # no cell finished: nothing to report
+    return write_report(r, out / "report", force=True)

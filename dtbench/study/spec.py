@@ -1,0 +1,198 @@
+"""Study files: a TOML grid of envs × levels × models × contexts × variants × seeds.
+
+    name = "smoke"
+    [grid]
+    envs = ["hopper"]            levels = ["random"]
+    models = ["dt", "ddt"]       contexts = [20]        seeds = [0, 1]
+    variants = [{}, {residual = "gated"}]     # config overrides per variant (optional)
+    [data]   transitions = 3000, seed = 0     # per dataset (optional: the level's default)
+    [train]  preset = "smoke", steps = 30, set = {lr = 1e-3}   (steps, set optional)
+    [sweep]  targets = "0:1.2:6", episodes = 2, max_steps = 50 (targets, max_steps optional)
+    [report] bootstrap = 100
+    [resources] threads_per_cell = 1          # torch threads (and Ray CPUs) per cell
+
+docs/studies.md describes every key.
+"""
+
+from __future__ import annotations
+
+import itertools
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from dtbench.envs import check_level, get_env
+from dtbench.errors import UserError
+from dtbench.models.config import MODEL_NAMES
+from dtbench.train.config import PRESETS, parse_overrides
+
+_KNOWN = {
+    "": {"name", "description", "grid", "data", "train", "sweep", "report", "resources"},
+    "grid": {"envs", "levels", "models", "contexts", "seeds", "variants"},
+    "data": {"transitions", "seed"},
+    "train": {"preset", "steps", "set"},
+    "sweep": {"targets", "episodes", "max_steps"},
+    "report": {"bootstrap"},
+    "resources": {"threads_per_cell"},
+}
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One trained and swept model of the grid."""
+
+    env: str
+    level: str
+    model: str
+    context: int | None  # None: the preset's
+    variant: tuple[tuple[str, Any], ...]  # sorted overrides of this variant
+    seed: int
+
+    @property
+    def dataset(self) -> str:
+        return f"{self.env}-{self.level}"
+
+    @property
+    def name(self) -> str:
+        k = f"_K{self.context}" if self.context is not None else ""
+        v = "".join(f"_{key}-{val}" for key, val in self.variant)
+        return f"{self.dataset}__{self.model}{k}{v}__seed{self.seed}"
+
+
+@dataclass
+class Study:
+    name: str
+    description: str
+    cells: list[Cell]
+    datasets: list[tuple[str, str]]  # (env, level)
+    transitions: int | None
+    data_seed: int
+    preset: str
+    steps: int | None
+    overrides: dict[str, Any]
+    targets: str | None
+    episodes: int
+    max_steps: int | None
+    bootstrap: int
+    threads_per_cell: int
+    source: str
+    raw: dict[str, Any] = field(repr=False, default_factory=dict)
+
+
+def shipped_studies() -> dict[str, Path]:
+    root = resources.files("dtbench") / "studies"
+    return {Path(str(p)).stem: Path(str(p)) for p in root.iterdir() if str(p).endswith(".toml")}
+
+
+def _check_keys(doc: dict, source: str) -> None:
+    for section, known in _KNOWN.items():
+        table = doc if section == "" else doc.get(section, {})
+        if not isinstance(table, dict):
+            raise UserError(f"{source}: [{section}] must be a table")
+        extra = set(table) - known
+        if extra:
+            raise UserError(
+                f"{source}: unknown key(s) {', '.join(sorted(extra))} in [{section or 'top level'}]"
+            )
+
+
+def load_study(name_or_path: str) -> Study:
+    """A shipped study by name, or a TOML file by path; every value checked."""
+    shipped = shipped_studies()
+    path = Path(name_or_path)
+    if name_or_path in shipped and not path.exists():
+        path = shipped[name_or_path]
+    if not path.is_file():
+        raise UserError(
+            f"no study '{name_or_path}': give a .toml file or one of "
+            f"{', '.join(sorted(shipped))} (dtbench study --list)"
+        )
+    try:
+        doc = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise UserError(f"{path} is not valid TOML: {e}") from None
+    src = str(path)
+    _check_keys(doc, src)
+    grid = doc.get("grid", {})
+
+    def lst(key: str, default=None) -> list:
+        v = grid.get(key, default)
+        if v is None:
+            raise UserError(f"{src}: [grid] needs '{key}'")
+        if not isinstance(v, list) or not v:
+            raise UserError(f"{src}: [grid] {key} must be a non-empty list")
+        return v
+
+    envs = [get_env(e).name for e in lst("envs")]
+    levels = [check_level(v) for v in lst("levels")]
+    models = lst("models")
+    for m in models:
+        name = m.get("model") if isinstance(m, dict) else m
+        if name not in MODEL_NAMES:
+            raise UserError(f"{src}: unknown model '{name}' (choose from {', '.join(MODEL_NAMES)})")
+    contexts = lst("contexts", [None])
+    for k in contexts:
+        if k is not None and (not isinstance(k, int) or k < 1):
+            raise UserError(f"{src}: contexts must be positive integers, got {k!r}")
+    seeds = lst("seeds", [0])
+    if not all(isinstance(s, int) for s in seeds):
+        raise UserError(f"{src}: seeds must be integers")
+    variants = []
+    for v in lst("variants", [{}]):
+        if not isinstance(v, dict):
+            raise UserError(f"{src}: each variant is a table of config overrides")
+        parse_overrides([f"{k}={v[k]}" for k in v])  # names must be config keys
+        variants.append(tuple(sorted(v.items())))
+    train = doc.get("train", {})
+    preset = train.get("preset", "cpu")
+    if preset not in PRESETS:
+        raise UserError(f"{src}: unknown preset '{preset}'")
+    overrides = dict(train.get("set", {}))
+    parse_overrides([f"{k}={overrides[k]}" for k in overrides])
+    sweep = doc.get("sweep", {})
+    data = doc.get("data", {})
+    res = doc.get("resources", {})
+    # a model given as a name runs at every context × variant; a model given as a table
+    # ({model = "dt", context = 1, residual = "gated"}) is one configuration of its own
+    configs: list[tuple[str, int | None, tuple]] = []
+    for m in models:
+        if isinstance(m, dict):
+            rest = {k: v for k, v in m.items() if k not in ("model", "context")}
+            parse_overrides([f"{k}={rest[k]}" for k in rest])
+            configs.append((m["model"], m.get("context"), tuple(sorted(rest.items()))))
+        else:
+            configs += [(m, k, v) for k in contexts for v in variants]
+    cells = [
+        Cell(e, lv, m, k, v, s)
+        for e, lv, (m, k, v), s in itertools.product(envs, levels, configs, seeds)
+    ]
+    study = Study(
+        name=str(doc.get("name", path.stem)),
+        description=str(doc.get("description", "")),
+        cells=cells,
+        datasets=[(e, lv) for e in envs for lv in levels],
+        transitions=data.get("transitions"),
+        data_seed=int(data.get("seed", 0)),
+        preset=preset,
+        steps=train.get("steps"),
+        overrides=overrides,
+        targets=sweep.get("targets"),
+        episodes=int(sweep.get("episodes", 10)),
+        max_steps=sweep.get("max_steps"),
+        bootstrap=int(doc.get("report", {}).get("bootstrap", 300)),
+        threads_per_cell=int(res.get("threads_per_cell", 1)),
+        source=src,
+        raw=doc,
+    )
+    for key, v in (
+        ("transitions", study.transitions),
+        ("steps", study.steps),
+        ("max_steps", study.max_steps),
+    ):
+        if v is not None and (not isinstance(v, int) or v < 1):
+            raise UserError(f"{src}: {key} must be a positive integer")
+    if study.episodes < 1 or study.threads_per_cell < 1:
+        raise UserError(f"{src}: episodes and threads_per_cell must be >= 1")
+    return study

@@ -1,0 +1,150 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from dtbench.errors import UserError
+from dtbench.study.runner import run_study
+from dtbench.study.spec import load_study, shipped_studies
+
+TINY = """
+name = "tiny"
+[grid]
+envs = ["hopper"]
+levels = ["random"]
+models = ["dt", "ddt"]
+seeds = [0]
+{variants}
+[data]
+transitions = 2000
+[train]
+preset = "smoke"
+steps = {steps}
+set = {{ checkpoint_every = 20, log_every = 20 }}
+[sweep]
+targets = "0:1.2:3"
+episodes = 2
+max_steps = 30
+[report]
+bootstrap = 20
+"""
+
+
+def tiny(tmp_path, steps=40, variants="", name="tiny.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(TINY.format(steps=steps, variants=variants))
+    return p
+
+
+def sweeps(out: Path) -> dict[str, pd.DataFrame]:
+    return {
+        p.parent.parent.name: pd.read_csv(p) for p in sorted(out.glob("runs/*/sweep/sweep.csv"))
+    }
+
+
+def test_shipped_studies_load():
+    names = set(shipped_studies())
+    assert {"smoke", "quickstart", "seed-study-cpu", "paper"} <= names
+    seed = load_study("seed-study-cpu")
+    assert len(seed.cells) == 2 * 3 * 4 * 3
+    kinds = {(c.model, c.context) for c in seed.cells}
+    assert kinds == {("dt", 20), ("ddt", 20), ("bc", 20), ("dt", 1)}
+    assert {c.env for c in seed.cells} == {"hopper", "halfcheetah"}
+
+
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("[grid]\nenvs=['ant']\nlevels=['random']\nmodels=['dt']", "unknown env"),
+        ("[grid]\nenvs=['hopper']\nlevels=['random']\nmodels=['gpt']", "unknown model"),
+        ("[grid]\nenvs=['hopper']\nlevels=['random']\nmodels=['dt']\ncontexts=[0]", "contexts"),
+        ("[grid]\nenvs=['hopper']\nlevels=['random']\nmodels=['dt']\nbogus=1", "unknown key"),
+        ("[grid]\nenvs=['hopper']\nmodels=['dt']", "needs 'levels'"),
+        ("[grid\n", "not valid TOML"),
+        (
+            "[grid]\nenvs=['hopper']\nlevels=['random']\nmodels=['dt']\n[train]\nset={zz=1}",
+            "unknown key 'zz'",
+        ),
+    ],
+)
+def test_bad_study_files(tmp_path, text, message):
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    with pytest.raises(UserError, match=message):
+        load_study(str(p))
+    with pytest.raises(UserError, match="no study"):
+        load_study("no-such-study")
+
+
+def test_study_runs_resumes_and_reports(cli, tmp_path):
+    out = tmp_path / "out"
+    r = cli("study", tiny(tmp_path), "--out", out)
+    assert r.code == 0, r.err
+    state = json.loads((out / "study.json").read_text())["cells"]
+    assert [c["status"] for c in state.values()] == ["done", "done"]
+    assert (out / "report" / "report.html").is_file()
+    assert (out / "datasets" / "hopper-random.hdf5").is_file()
+    first = sweeps(out)
+    r = cli("study", tiny(tmp_path), "--out", out)  # again: nothing to redo
+    assert r.code == 0
+    state = json.loads((out / "study.json").read_text())["cells"]
+    assert all(c["resumed"] == "nothing to do" for c in state.values())
+    for k, v in sweeps(out).items():
+        pd.testing.assert_frame_equal(v, first[k])
+
+
+def test_a_failing_cell_is_recorded_and_the_others_go_on(cli, tmp_path):
+    variants = "variants = [{}, { n_head = 3 }]"  # width 32 is no multiple of 3 heads
+    out = tmp_path / "out"
+    r = cli("study", tiny(tmp_path, variants=variants), "--out", out)
+    assert r.code == 1
+    state = json.loads((out / "study.json").read_text())["cells"]
+    failed = {k: c for k, c in state.items() if c["status"] == "failed"}
+    assert len(failed) == 2 and all("multiple of heads" in c["error"] for c in failed.values())
+    assert sum(c["status"] == "done" for c in state.values()) == 2
+
+
+def test_killed_study_restarts_to_the_same_results(tmp_path):
+    study = tiny(tmp_path, steps=400)
+    ref = tmp_path / "ref"
+    run_study(load_study(str(study)), ref)
+    out = tmp_path / "killed"
+    env = {**os.environ, "DTBENCH_HOME": str(tmp_path / "home")}
+    cmd = [sys.executable, "-m", "dtbench", "study", str(study), "--out", str(out)]
+    p = subprocess.Popen(
+        cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(out.glob("runs/*/checkpoint.pt")):
+        time.sleep(0.02)
+    os.killpg(p.pid, signal.SIGKILL)  # the study and its worker processes, as a stop would
+    p.wait()
+    ckpts = list(out.glob("runs/*/checkpoint.pt"))
+    assert ckpts, "the study was killed before any checkpoint"
+    state = json.loads((out / "study.json").read_text())["cells"]
+    assert any(c["status"] != "done" for c in state.values())
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    state = json.loads((out / "study.json").read_text())["cells"]
+    assert any(c["resumed"].startswith("resumed at step") for c in state.values()), state
+    a, b = sweeps(ref), sweeps(out)
+    assert a.keys() == b.keys()
+    for k in a:
+        pd.testing.assert_frame_equal(a[k], b[k])
+
+
+def test_ray_executor_gives_the_local_results(tmp_path):
+    pytest.importorskip("ray")
+    study = load_study(str(tiny(tmp_path)))
+    run_study(study, tmp_path / "local")
+    cells = run_study(study, tmp_path / "ray", executor="ray")
+    assert all(c["status"] == "done" for c in cells.values())
+    a, b = sweeps(tmp_path / "local"), sweeps(tmp_path / "ray")
+    for k in a:
+        pd.testing.assert_frame_equal(a[k], b[k])
