@@ -217,3 +217,29 @@ def test_resume_refuses_a_different_dataset(tmp_path, hopper_random):
 
     with pytest.raises(UserError, match="fingerprint differs"):
         resume_run(tmp_path / "run", other)
+
+
+def test_in_training_evaluation_logs_and_keeps_resume_exact(tmp_path, hopper_random):
+    cfg = tiny_config("ddt", eval_every=10, eval_episodes=1)
+    train_to_end(hopper_random, cfg, tmp_path / "a")
+    tr, _ = start_run(hopper_random, cfg, tmp_path / "b")
+
+    def crash(step):
+        if step == 13:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        tr.train(on_step=crash)
+    tr, _ = resume_run(tmp_path / "b")
+    tr.finish(tr.train())
+    wa, wb = weights(tmp_path / "a"), weights(tmp_path / "b")
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    rows = list(csv.DictReader((tmp_path / "b" / "evals.csv").read_text().splitlines()))
+    assert [(int(r["step"]), float(r["target"])) for r in rows] == [
+        (10, 3600.0),
+        (10, 1800.0),
+        (20, 3600.0),
+        (20, 1800.0),
+    ]
+    a_rows = (tmp_path / "a" / "evals.csv").read_text()
+    assert a_rows == (tmp_path / "b" / "evals.csv").read_text()

@@ -25,6 +25,8 @@ class TrainConfig:
     top_percent: float = 100.0  # train on the best X% of episodes by return (%BC)
     checkpoint_every: int = 1000  # steps between resumable checkpoints
     log_every: int = 100  # steps between metrics.csv rows
+    eval_every: int = 0  # steps between in-training evaluations (0 = none) -> evals.csv
+    eval_episodes: int = 5  # episodes per DT-paper target at each in-training evaluation
     device: str = "auto"  # auto | cpu | cuda
     bf16: str = "auto"  # auto | on | off: bf16 autocast (auto: on where the CPU has AMX, CUDA)
     threads: int = 0  # torch CPU threads; 0 = all cores
@@ -123,6 +125,7 @@ def resolve_config(
         (cfg.device in ("auto", "cpu", "cuda"), "device must be auto, cpu or cuda"),
         (cfg.bf16 in ("auto", "on", "off"), "bf16 must be auto, on or off"),
         (0 < cfg.top_percent <= 100, "top_percent must be in (0, 100]"),
+        (cfg.eval_every >= 0 and cfg.eval_episodes >= 1, "eval_every >= 0, eval_episodes >= 1"),
     ]
     for ok, message in checks:
         if not ok:

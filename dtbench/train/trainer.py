@@ -33,6 +33,7 @@ from dtbench.train.rundir import (
 )
 
 METRIC_FIELDS = ("step", "loss", "lr", "steps_per_s", "elapsed_s")
+EVALS = "evals.csv"
 
 
 def pick_device(name: str) -> torch.device:
@@ -194,6 +195,8 @@ class TrainingRun:
                     if task is not None:
                         progress.update(task, completed=self.step, loss=loss_sum / n_loss, sps=sps)
                     t_log, step_log, loss_sum, n_loss = now, self.step, 0.0, 0
+                if cfg.eval_every and self.step % cfg.eval_every == 0:
+                    self.evaluate()
                 if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
                     self.save_checkpoint()
                 if on_step is not None:
@@ -204,6 +207,46 @@ class TrainingRun:
             "wall_s": wall,
             "steps_per_s": (self.step - start_step) / max(wall, 1e-9),
         }
+
+    def evaluate(self) -> None:
+        """Roll the current weights out at the DT paper's targets with the sweep engine and
+        append a row to evals.csv. Uses no RNG of training, so resumes stay exact."""
+        from dtbench.envs import get_env
+        from dtbench.evaluate.rollout import run_slots
+        from dtbench.train.rundir import TrainedPolicy
+
+        env = get_env(self.meta["dataset"]["env_id"])
+        e = self.cfg.eval_episodes
+        targets = np.repeat(env.dt_targets, e)
+        policy = TrainedPolicy(
+            self.model,
+            self.cfg,
+            env.env_id,
+            np.asarray(self.meta["state_mean"], np.float32),
+            np.asarray(self.meta["state_std"], np.float32),
+            self.meta["rtg_scale"],
+            f"step {self.step}",
+            self.meta,
+        )
+        res = run_slots(
+            policy,
+            targets,
+            np.tile(np.arange(e), len(env.dt_targets)),
+            device=str(self.device),
+            bf16=self.bf16,
+        )
+        self.model.train()
+        path = self.run / EVALS
+        rows = [] if not path.exists() else path.read_text().splitlines()[1:]
+        rows = [r for r in rows if int(r.split(",")[0]) < self.step]  # redone after a resume
+        for tgt in env.dt_targets:
+            r = res.returns[targets == tgt]
+            rows.append(
+                f"{self.step},{tgt},{r.mean():.3f},{r.std():.3f},{env.normalize(r.mean()):.3f},{e}"
+            )
+        path.write_text(
+            "step,target,return_mean,return_std,normalized_mean,episodes\n" + "\n".join(rows) + "\n"
+        )
 
     def finish(self, result: dict) -> None:
         from safetensors.torch import save_file
