@@ -519,6 +519,16 @@ bench_app = typer.Typer(no_args_is_help=True, help="Measure throughput against b
 app.add_typer(bench_app, name="bench")
 
 
+def _model_list(models: str) -> list[str]:
+    from dtbench.models.config import MODEL_NAMES
+
+    names = [m.strip() for m in models.split(",") if m.strip()]
+    bad = [m for m in names if m not in MODEL_NAMES]
+    if bad or not names:
+        raise UserError(f"--models: unknown model(s) {', '.join(bad) or '(none)'}")
+    return names
+
+
 @bench_app.command("train")
 def bench_train_cmd(
     steps: int = typer.Option(60, help="timed steps per model (after 10 warm-up steps)"),
@@ -529,12 +539,8 @@ def bench_train_cmd(
 ) -> None:
     """Training steps/s and tokens/s of the paper config (batch 64, K=20, 3×128)."""
     from dtbench.bench.train import bench_train
-    from dtbench.models.config import MODEL_NAMES
 
-    names = [m.strip() for m in models.split(",") if m.strip()]
-    bad = [m for m in names if m not in MODEL_NAMES]
-    if bad or not names:
-        raise UserError(f"--models: unknown model(s) {', '.join(bad) or '(none)'}")
+    names = _model_list(models)
     if steps < 1 or repeats < 1:
         raise UserError("--steps and --repeats must be >= 1")
     res = bench_train(tuple(names), steps=steps, bf16="off" if no_bf16 else "auto", repeats=repeats)
@@ -592,12 +598,8 @@ def bench_eval_cmd(
     """Env-steps/s of the batched sweep engine against a serial batch-1 loop."""
     from dtbench.bench.eval import bench_eval
     from dtbench.envs import get_env
-    from dtbench.models.config import MODEL_NAMES
 
-    names = [m.strip() for m in models.split(",") if m.strip()]
-    bad = [m for m in names if m not in MODEL_NAMES]
-    if bad or not names:
-        raise UserError(f"--models: unknown model(s) {', '.join(bad) or '(none)'}")
+    names = _model_list(models)
     if targets < 1 or episodes < 1:
         raise UserError("--targets and --episodes must be >= 1")
     res = bench_eval(tuple(names), get_env(env).name, targets, episodes, serial_episodes)

@@ -21,6 +21,16 @@ def weights(run):
     return load_file(run / "model.safetensors")
 
 
+def crash_at(n):
+    """An on_step hook that kills training after step n, as a stop would."""
+
+    def hook(step):
+        if step == n:
+            raise KeyboardInterrupt
+
+    return hook
+
+
 def train_to_end(dataset, cfg, run, **kw):
     tr, _ = start_run(dataset, cfg, run, **kw)
     tr.finish(tr.train())
@@ -34,12 +44,8 @@ def test_interrupted_and_resumed_run_ends_with_identical_weights(tmp_path, hoppe
 
     tr, _ = start_run(hopper_random, cfg, tmp_path / "b")
 
-    def crash(step):
-        if step == 13:
-            raise KeyboardInterrupt
-
     with pytest.raises(KeyboardInterrupt):
-        tr.train(on_step=crash)
+        tr.train(on_step=crash_at(13))
     tr, _ = resume_run(tmp_path / "b")
     assert tr.step == 10  # the last checkpoint
     tr.finish(tr.train())
@@ -224,12 +230,8 @@ def test_in_training_evaluation_logs_and_keeps_resume_exact(tmp_path, hopper_ran
     train_to_end(hopper_random, cfg, tmp_path / "a")
     tr, _ = start_run(hopper_random, cfg, tmp_path / "b")
 
-    def crash(step):
-        if step == 13:
-            raise KeyboardInterrupt
-
     with pytest.raises(KeyboardInterrupt):
-        tr.train(on_step=crash)
+        tr.train(on_step=crash_at(13))
     tr, _ = resume_run(tmp_path / "b")
     tr.finish(tr.train())
     wa, wb = weights(tmp_path / "a"), weights(tmp_path / "b")

@@ -41,6 +41,9 @@ class TrainConfig:
         return cls(model=ModelConfig.from_dict(d["model"]), **rest)
 
 
+# The DT paper's network (REFERENCE §1), shared by the cpu and paper presets.
+_PAPER_NET = dict(context=20, n_layer=3, n_head=1, d_model=128, dropout=0.1)
+
 # Presets fix the schedule and the network size; --context/--steps/--set override them.
 PRESETS: dict[str, dict[str, Any]] = {
     # seconds on 2 cores: for CI and tests
@@ -61,7 +64,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         warmup_steps=600,
         checkpoint_every=1000,
         log_every=100,
-        model=dict(context=20, n_layer=3, n_head=1, d_model=128, dropout=0.1),
+        model=_PAPER_NET,
     ),
     # the DT paper's gym settings (REFERENCE §1)
     "paper": dict(
@@ -71,7 +74,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         warmup_steps=10_000,
         checkpoint_every=5000,
         log_every=500,
-        model=dict(context=20, n_layer=3, n_head=1, d_model=128, dropout=0.1),
+        model=_PAPER_NET,
     ),
 }
 
