@@ -635,6 +635,34 @@ def bench_eval_cmd(
     out.print(table)
 
 
+@bench_app.command("collect")
+def bench_collect_cmd(
+    env: str = typer.Option("hopper", help="env to roll out"),
+    num_envs: int = typer.Option(8, "--num-envs", help="sub-envs of the vector env"),
+    transitions: int = typer.Option(50_000, help="transitions per timed run"),
+    repeats: int = typer.Option(3, help="interleaved runs; medians are reported"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Collection steps/s (uniform and SAC-actor policies) against raw vector-env stepping."""
+    from dtbench.bench.collect import bench_collect
+    from dtbench.envs import get_env
+
+    if num_envs < 1 or transitions < num_envs or repeats < 1:
+        raise UserError("--num-envs, --repeats >= 1 and --transitions >= --num-envs")
+    res = bench_collect(get_env(env).name, num_envs, transitions, repeats)
+    if as_json:
+        print(json.dumps(res, indent=2))
+        return
+    sps = res["steps_per_s"]
+    out.print(
+        f"{res['env_id']}, {num_envs} envs, {transitions:,} transitions, median of "
+        f"{repeats}: raw stepping {sps['raw']:,.0f}/s; collect uniform "
+        f"{sps['collect_random']:,.0f}/s ({res['ratio_random']:.2f}×); collect with a "
+        f"2×256 SAC actor {sps['collect_sac_actor']:,.0f}/s ({res['ratio_sac_actor']:.2f}×)"
+    )
+    out.print("the learner is Stable-Baselines3's SAC itself: its updates/s are SB3's (1.0×)")
+
+
 def _sigterm(signum, frame):  # noqa: ARG001
     # SystemExit unwinds through the write-then-rename guards, so nothing half-written stays.
     sys.exit(128 + signum)

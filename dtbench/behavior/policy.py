@@ -36,14 +36,30 @@ class TanhGaussianActor(nn.Module):
 
     def numpy_policy(self, rng: np.random.Generator, deterministic: bool = False):
         """obs (E, obs_dim) -> actions: tanh(mu + std · ε) with ε ~ N(0, 1) drawn from `rng`
-        (D4RL rolled out sampled actions), or tanh(mu) when deterministic."""
+        (D4RL rolled out sampled actions), or tanh(mu) when deterministic.
 
-        @torch.inference_mode()
+        The MLP runs in numpy on a copy of the weights: for a handful of observations a
+        torch call costs more in dispatch (and thread wake-ups) than the arithmetic.
+        """
+        hidden = [
+            (m.weight.detach().numpy().T.copy(), m.bias.detach().numpy().copy())
+            for m in self.latent_pi
+            if isinstance(m, nn.Linear)
+        ]
+        w_mu, b_mu = self.mu.weight.detach().numpy().T.copy(), self.mu.bias.detach().numpy()
+        w_ls, b_ls = (
+            self.log_std.weight.detach().numpy().T.copy(),
+            self.log_std.bias.detach().numpy(),
+        )
+
         def act(obs: np.ndarray) -> np.ndarray:
-            mu, log_std = self(torch.as_tensor(obs, dtype=torch.float32))
-            mu, std = mu.numpy(), np.exp(log_std.numpy())
+            h = np.asarray(obs, np.float32)
+            for w, b in hidden:
+                h = np.maximum(h @ w + b, 0.0)
+            mu = h @ w_mu + b_mu
             if deterministic:
                 return np.tanh(mu)
+            std = np.exp(np.clip(h @ w_ls + b_ls, LOG_STD_MIN, LOG_STD_MAX))
             return np.tanh(mu + std * rng.standard_normal(mu.shape).astype(np.float32))
 
         return act
