@@ -110,6 +110,28 @@ def test_a_failing_cell_is_recorded_and_the_others_go_on(cli, tmp_path):
     assert sum(c["status"] == "done" for c in state.values()) == 2
 
 
+def test_killed_study_workers_exit_with_their_parent(tmp_path):
+    """Kill only the study's main process while one worker is idle (its short cell done)
+    and the other busy: neither may linger."""
+    study = tiny(tmp_path, steps=20, variants="variants = [{}, { steps = 4000 }]")
+    out = tmp_path / "out"
+    env = {**os.environ, "DTBENCH_HOME": str(tmp_path / "home")}
+    cmd = [sys.executable, "-m", "dtbench", "study", str(study), "--out", str(out)]
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(out.glob("runs/*/sweep/sweep.json"))) < 2:
+        time.sleep(0.05)  # the two 20-step cells (dt, ddt) are swept, the long ones run
+    kids = Path(f"/proc/{p.pid}/task/{p.pid}/children").read_text().split()
+    workers = [int(c) for c in kids if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()]
+    assert len(workers) == 2
+    p.kill()
+    p.wait()
+    deadline = time.time() + 15
+    while time.time() < deadline and any(Path(f"/proc/{w}").exists() for w in workers):
+        time.sleep(0.2)
+    assert not [w for w in workers if Path(f"/proc/{w}").exists()]
+
+
 def test_killed_study_restarts_to_the_same_results(tmp_path):
     study = tiny(tmp_path, steps=400)
     ref = tmp_path / "ref"

@@ -165,6 +165,19 @@ class StateFile:
         os.replace(tmp, self.path)
 
 
+def _exit_with_parent(parent: int) -> None:
+    """Worker initializer: a worker whose study process died (killed, stopped) exits too,
+    instead of idling forever on its queue."""
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
 def local_executor(jobs: list[dict], threads: int, on_event: Callable) -> None:
     """Cells in parallel processes, as many as the cores allow at `threads` each."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -176,7 +189,12 @@ def local_executor(jobs: list[dict], threads: int, on_event: Callable) -> None:
             on_event(job["cell"], {"status": "running"})
             on_event(job["cell"], run_cell(job))
         return
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+    with ProcessPoolExecutor(
+        workers,
+        mp_context=get_context("spawn"),
+        initializer=_exit_with_parent,
+        initargs=(os.getpid(),),
+    ) as pool:
         futures = {}
         for job in jobs:
             futures[pool.submit(run_cell, job)] = job["cell"]
