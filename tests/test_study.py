@@ -170,3 +170,19 @@ def test_ray_executor_gives_the_local_results(tmp_path):
     a, b = sweeps(tmp_path / "local"), sweeps(tmp_path / "ray")
     for k in a:
         pd.testing.assert_frame_equal(a[k], b[k])
+
+
+def test_a_dead_worker_fails_its_cells_not_the_study(tmp_path, monkeypatch):
+    """A worker killed mid-cell (as by the OOM killer) is recorded; the study returns."""
+    import dtbench.study.runner as runner
+
+    study = load_study(str(tiny(tmp_path)))
+    monkeypatch.setattr(runner, "run_cell", _die)
+    cells = run_study(study, tmp_path / "out")
+    assert all(
+        c["status"] == "failed" and "worker process died" in c["error"] for c in cells.values()
+    )
+
+
+def _die(job):
+    os._exit(9)

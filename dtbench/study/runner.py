@@ -181,6 +181,7 @@ def _exit_with_parent(parent: int) -> None:
 def local_executor(jobs: list[dict], threads: int, on_event: Callable) -> None:
     """Cells in parallel processes, as many as the cores allow at `threads` each."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
     from multiprocessing import get_context
 
     workers = max(1, min(len(jobs), (os.cpu_count() or 1) // threads))
@@ -200,7 +201,15 @@ def local_executor(jobs: list[dict], threads: int, on_event: Callable) -> None:
             futures[pool.submit(run_cell, job)] = job["cell"]
             on_event(job["cell"], {"status": "queued"})
         for f in as_completed(futures):
-            on_event(futures[f], f.result())
+            try:
+                result = f.result()
+            except BrokenProcessPool:  # a worker died (killed, out of memory): the pool is gone
+                result = {
+                    "status": "failed",
+                    "error": "its worker process died before the "
+                    "cell finished; run the study again to retry it",
+                }
+            on_event(futures[f], result)
 
 
 def ray_executor(
