@@ -138,32 +138,41 @@ COST_COLS = {
 }
 
 
-def _sections(r: Report) -> list[tuple[str, str, str | pd.DataFrame]]:
-    """(title, intro, markdown table or DataFrame) for each table of the report."""
+def _tables(r: Report) -> list[tuple[str, str, pd.DataFrame, dict[str, str], int]]:
+    """(title, intro, table, columns to show, decimals) for each table of the report, the
+    same for the Markdown and the HTML."""
     abl = r.ablations.reset_index()
     return [
         (
             "Scores",
             "Normalized score per dataset and model (see the protocol).",
-            _md_table(r.scores, SCORE_COLS),
+            r.scores,
+            SCORE_COLS,
+            1,
         ),
         (
             "Ablations side by side",
             "Score, mean ± std over seeds (number of seeds).",
-            _md_table(abl, {c: c for c in abl.columns}),
+            abl,
+            {c: c for c in abl.columns},
+            1,
         ),
         (
             "Overfitting boundaries",
             "Class of each response curve and its boundary g*: the "
             "target beyond which the model stops following the request (docs/methods.md). "
             "Targets and g* in normalized units.",
-            _md_table(r.boundaries, BOUND_COLS, 2),
+            r.boundaries,
+            BOUND_COLS,
+            2,
         ),
         (
             "Cost",
             "Training throughput (median of the logged steps/s), wall time and "
             "evaluation throughput.",
-            _md_table(r.cost, COST_COLS),
+            r.cost,
+            COST_COLS,
+            1,
         ),
     ]
 
@@ -179,8 +188,8 @@ def _markdown(r: Report, figures: list[str]) -> str:
         *[f"- {line}" for line in r.protocol],
         "",
     ]
-    for title, intro, table in _sections(r):
-        out += [f"## {title}", "", intro, "", table, ""]
+    for title, intro, df, cols, nd in _tables(r):
+        out += [f"## {title}", "", intro, "", _md_table(df, cols, nd), ""]
     out += ["## Figures", ""]
     out += [f"![{f}](figures/{f}.png)" for f in figures]
     if r.skipped:
@@ -194,7 +203,6 @@ def _html(r: Report, fig_dir: Path, figures: list[str]) -> str:
         view = view.map(lambda v: _fmt(v, nd))
         return view.to_html(index=False, escape=True, border=0, classes="t")
 
-    abl = r.ablations.reset_index()
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'><title>dtbench report</title>",
         "<style>body{font:14px/1.45 system-ui,sans-serif;max-width:1200px;margin:2em auto;"
@@ -207,15 +215,8 @@ def _html(r: Report, fig_dir: Path, figures: list[str]) -> str:
         *[f"<li>{html.escape(line)}</li>" for line in r.protocol],
         "</ul>",
     ]
-    tables = [
-        ("Scores", r.scores, SCORE_COLS, 1),
-        ("Ablations side by side", abl, {c: c for c in abl.columns}, 1),
-        ("Overfitting boundaries", r.boundaries, BOUND_COLS, 2),
-        ("Cost", r.cost, COST_COLS, 1),
-    ]
-    intros = {t: i for t, i, _ in _sections(r)}
-    for title, df, cols, nd in tables:
-        parts += [f"<h2>{title}</h2><p>{html.escape(intros[title])}</p>", table(df, cols, nd)]
+    for title, intro, df, cols, nd in _tables(r):
+        parts += [f"<h2>{title}</h2><p>{html.escape(intro)}</p>", table(df, cols, nd)]
     parts.append("<h2>Figures</h2>")
     for f in figures:
         data = base64.b64encode((fig_dir / f"{f}.png").read_bytes()).decode()
