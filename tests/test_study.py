@@ -161,13 +161,17 @@ def test_killed_study_restarts_to_the_same_results(tmp_path):
         pd.testing.assert_frame_equal(a[k], b[k])
 
 
-def test_ray_executor_gives_the_local_results(tmp_path):
+def test_ray_executor_runs_the_smoke_study_like_the_local_one(tmp_path):
     pytest.importorskip("ray")
-    study = load_study(str(tiny(tmp_path)))
-    run_study(study, tmp_path / "local")
+    study = load_study("smoke")
     cells = run_study(study, tmp_path / "ray", executor="ray")
-    assert all(c["status"] == "done" for c in cells.values())
+    assert len(cells) == 6 and all(c["status"] == "done" for c in cells.values())
+    # the same cells through the local executor give the same tables
+    small = load_study("smoke")
+    small.cells = [c for c in small.cells if c.seed == 0 and c.model in ("dt", "ddt")]
+    run_study(small, tmp_path / "local")
     a, b = sweeps(tmp_path / "local"), sweeps(tmp_path / "ray")
+    assert len(a) == 2
     for k in a:
         pd.testing.assert_frame_equal(a[k], b[k])
 
