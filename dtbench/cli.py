@@ -17,6 +17,7 @@ app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # help texts hold literal [brackets]
     help="Benchmark Decision Transformer-style policies on D4RL-style MuJoCo datasets.",
 )
 out = Console()
@@ -58,7 +59,10 @@ def collect(
     env: str = typer.Argument(..., help="hopper, halfcheetah, walker2d (or a Gymnasium id)"),
     level: str = typer.Argument(..., help="random, medium, medium-replay, medium-expert, expert"),
     transitions: int = typer.Option(
-        None, "--transitions", "-n", help="transitions to keep [default: 1M; 2M medium-expert]"
+        None,
+        "--transitions",
+        "-n",
+        help="transitions to keep [default: 1M; medium-expert 2M; medium-replay all]",
     ),
     seed: int = typer.Option(0, help="seed of resets and actions; the same seed, the same data"),
     out_path: Path = typer.Option(
@@ -453,7 +457,9 @@ def study(
         raise typer.Exit(1)
 
 
-behavior_app = typer.Typer(no_args_is_help=True, help="Train the behaviour policies (SAC).")
+behavior_app = typer.Typer(
+    no_args_is_help=True, rich_markup_mode=None, help="Train the behaviour policies (SAC)."
+)
 app.add_typer(behavior_app, name="behavior")
 
 
@@ -515,7 +521,9 @@ def behavior_select(
         )
 
 
-bench_app = typer.Typer(no_args_is_help=True, help="Measure throughput against baselines.")
+bench_app = typer.Typer(
+    no_args_is_help=True, rich_markup_mode=None, help="Measure throughput against baselines."
+)
 app.add_typer(bench_app, name="bench")
 
 
