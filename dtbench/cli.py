@@ -113,13 +113,14 @@ def collect(
 def _retrain(info, seed: int) -> Path:
     """Run the behaviour recipe from scratch into $DTBENCH_HOME, select its policies there and
     point this process at them. Resumable: a second run continues the same training."""
-    from dtbench.behavior.sac import SACRecipe, train_behavior
+    from dtbench.behavior.learner import train_group
+    from dtbench.behavior.sac import SACRecipe
     from dtbench.behavior.shipped import select_policies
 
     home = data_home().parent
     work = home / "behavior" / f"{info.name}-seed{seed}-retrain"
     with progress_bar() as progress:
-        train_behavior(info, work, SACRecipe(seed=seed), progress)
+        train_group([info], [work], SACRecipe(seed=seed), progress)
     out = home / "policies"
     select_policies(info, work, out / info.name)
     os.environ["DTBENCH_POLICIES"] = str(out)
@@ -465,24 +466,53 @@ app.add_typer(behavior_app, name="behavior")
 
 @behavior_app.command("train")
 def behavior_train(
-    env: str = typer.Argument(..., help="hopper, halfcheetah, walker2d"),
+    envs: list[str] = typer.Argument(
+        ..., help="hopper, halfcheetah, walker2d: one or more, trained together in one group"
+    ),
     steps: int = typer.Option(None, help="total env steps [default: the recipe's 1,000,000]"),
     seed: int = typer.Option(0, help="learner seed"),
     work: Path = typer.Option(
-        None, help="training directory [default: $DTBENCH_HOME/behavior/ENV-seedS]"
+        None, help="training directory, one env only [default: $DTBENCH_HOME/behavior/ENV-seedS]"
     ),
+    learner: str = typer.Option(
+        "dtbench", help="dtbench (batched lockstep SAC) or sb3 (Stable-Baselines3's SAC)"
+    ),
+    precision: str = typer.Option(
+        "auto", help="dtbench learner: bf16 hidden layers, fp32, or auto (bf16 on AMX/CUDA)"
+    ),
+    threads: int = typer.Option(1, help="torch threads"),
 ) -> None:
-    """Train (or resume training) the SAC behaviour learner; checkpoints let it survive a stop."""
+    """Train (or resume training) SAC behaviour learners; checkpoints let them survive a stop."""
+    from dataclasses import replace
+
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from dtbench.behavior.sac import SACRecipe, train_behavior
+    from dtbench.behavior.sac import SACRecipe
     from dtbench.envs import get_env
 
-    info = get_env(env)
+    infos = [get_env(e) for e in envs]
+    if len({i.name for i in infos}) != len(infos):
+        raise UserError("each env may appear once in a group")
     if steps is not None and steps < 1:
         raise UserError("--steps must be >= 1")
-    work = work or data_home().parent / "behavior" / f"{info.name}-seed{seed}"
-    recipe = SACRecipe(seed=seed, **({"total_steps": steps} if steps else {}))
+    if threads < 1:
+        raise UserError("--threads must be >= 1")
+    if learner not in ("dtbench", "sb3"):
+        raise UserError(f"--learner must be dtbench or sb3, got {learner!r}")
+    if precision not in ("auto", "bf16", "fp32"):
+        raise UserError(f"--precision must be auto, bf16 or fp32, got {precision!r}")
+    if work is not None and len(infos) > 1:
+        raise UserError("--work names one learner's directory: give one env with it")
+    if learner == "sb3" and len(infos) > 1:
+        raise UserError("--learner sb3 trains one env at a time")
+    works = (
+        [work]
+        if work
+        else [data_home().parent / "behavior" / f"{i.name}-seed{seed}" for i in infos]
+    )
+    recipe = replace(
+        SACRecipe(seed=seed, threads=threads), **({"total_steps": steps} if steps else {})
+    )
     progress = Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -493,8 +523,17 @@ def behavior_train(
         console=err,
     )
     with progress:
-        state = train_behavior(info, work, recipe, progress)
-    err.print(f"{work}: {state['steps_done']} steps, {state['wall_s'] / 60:.1f} min")
+        if learner == "sb3":
+            from dtbench.behavior.sac import train_behavior
+
+            states = [train_behavior(infos[0], works[0], recipe, progress)]
+        else:
+            from dtbench.behavior.learner import train_group
+
+            bf16 = None if precision == "auto" else precision == "bf16"
+            states = train_group(infos, works, recipe, progress, bf16=bf16)
+    for w, state in zip(works, states, strict=True):
+        err.print(f"{w}: {state['steps_done']} steps, {state['wall_s'] / 60:.1f} min")
 
 
 @behavior_app.command("select")

@@ -9,6 +9,7 @@ import torch
 
 from dtbench.behavior.levels import build_dataset
 from dtbench.behavior.policy import TanhGaussianActor, load_actor, save_actor
+from dtbench.data.format import load
 from dtbench.envs import get_env
 from dtbench.errors import UserError
 
@@ -79,7 +80,7 @@ def fake_learner(work, n=80):
     from stable_baselines3.common.save_util import save_to_pkl
 
     buf = ReplayBuffer(
-        1000, spaces.Box(-np.inf, np.inf, (11,)), spaces.Box(-1, 1, (3,)), device="cpu"
+        max(1000, n + 1), spaces.Box(-np.inf, np.inf, (11,)), spaces.Box(-1, 1, (3,)), device="cpu"
     )
     for i in range(n):
         obs = np.zeros((1, 11), np.float32)
@@ -126,7 +127,7 @@ def test_select_picks_expert_and_the_earliest_medium_in_band(tmp_path, monkeypat
     import dtbench.behavior.sac as sac
     from dtbench.behavior.shipped import select_policies
 
-    work = tmp_path / "learner"
+    work = fake_learner(tmp_path / "learner", 3000)
     steps = [1000, 2000, 3000, 4000, 5000, 6000]
     train_eval = [100.0, 700.0, 1300.0, 2000.0, 3100.0, 2900.0]
     fresh = {1000: 90.0, 2000: 650.0, 3000: 1250.0, 4000: 1900.0, 5000: 3000.0, 6000: 3050.0}
@@ -154,3 +155,6 @@ def test_select_picks_expert_and_the_earliest_medium_in_band(tmp_path, monkeypat
     assert card["medium"]["fraction_of_expert"] == pytest.approx(1250 / 3050)
     assert (tmp_path / "out" / "expert.safetensors").is_file()
     assert json.loads((tmp_path / "out" / "card.json").read_text())["expert"]["episodes"] == 20
+    replay = load(tmp_path / "out" / "replay.hdf5")  # what medium-replay is cut from
+    assert replay.num_transitions == 3000 and card["replay"]["transitions"] == 3000
+    np.testing.assert_array_equal(replay.observations[:, 0], np.arange(3000))

@@ -7,8 +7,15 @@ from pathlib import Path
 
 import numpy as np
 
+from dtbench.behavior.learner import REPLAY_KEYS
 from dtbench.behavior.rollouts import collect
-from dtbench.behavior.shipped import load_level_actor, read_card, replay_transitions
+from dtbench.behavior.shipped import (
+    load_level_actor,
+    policies_root,
+    read_card,
+    replay_transitions,
+    shipped_replay,
+)
 from dtbench.data.format import Trajectories
 from dtbench.envs import EnvInfo, check_level
 from dtbench.errors import UserError
@@ -91,13 +98,21 @@ def build_dataset(
     else:  # medium-replay
         card = read_card(env)
         step = int(card["medium"]["step"])
-        work = learner_dir or default_learner_dir(env, int(card["seed"]))
-        arrays = replay_transitions(work, step)
+        shipped = None if learner_dir else shipped_replay(env)
+        if shipped is not None:
+            arrays = {k: getattr(shipped, k) for k in REPLAY_KEYS}
+            source = str(policies_root() / env.name / "replay.hdf5")
+        else:
+            work = learner_dir or default_learner_dir(env, int(card["seed"]))
+            arrays = replay_transitions(work, step)
+            source = str(work)
+        if len(arrays["rewards"]) < step:
+            raise UserError(f"{source} holds fewer than the medium step's {step} transitions")
         # the episode running at the cut (the medium step, or N) becomes a timeout
         arrays = _cut(arrays, min(n or step, step))
         attrs.update(
             behavior_policy=f"sac replay buffer up to the medium snapshot (step {step})",
-            learner_dir=str(work),
+            replay_source=source,
         )
     if level != "random":
         attrs["measured_expert_return"] = read_card(env)["expert"]["return_mean"]

@@ -131,16 +131,18 @@ def validate(t: Trajectories, source: str = "dataset") -> None:
         )
 
 
-def save(t: Trajectories, path: Path | str) -> Path:
-    """Validate and write `t` to `path` atomically (temporary file, then rename)."""
+def save(t: Trajectories, path: Path | str, compress: bool = False) -> Path:
+    """Validate and write `t` to `path` atomically (temporary file, then rename); with
+    `compress`, the arrays are stored gzip-compressed behind HDF5's shuffle filter."""
     path = Path(path)
     validate(t, str(path))
     env = t.env
+    opts = {"compression": "gzip", "compression_opts": 6, "shuffle": True} if compress else {}
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
         for key in ARRAYS:
-            f.create_dataset(key, data=getattr(t, key))
+            f.create_dataset(key, data=getattr(t, key), **opts)
         if t.next_observations is not None:
-            f.create_dataset("next_observations", data=t.next_observations)
+            f.create_dataset("next_observations", data=t.next_observations, **opts)
         f.create_dataset("episode_starts", data=t.episode_starts)
         f.create_dataset("episode_lengths", data=t.episode_lengths)
         attrs = {

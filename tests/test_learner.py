@@ -1,0 +1,172 @@
+"""dtbench's batched SAC learner at tiny sizes: group members are independent, padding is
+inert, the actor it exports is the one it trains, runs reproduce and resume, and its replay
+buffer feeds `behavior select` and `medium-replay`."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from dtbench.behavior.learner import LearnerGroup, read_replay, train_group
+from dtbench.behavior.levels import build_dataset
+from dtbench.behavior.sac import SACRecipe
+from dtbench.behavior.shipped import select_policies
+from dtbench.data.format import Trajectories, load
+from dtbench.envs import get_env
+
+HOPPER, CHEETAH = get_env("hopper"), get_env("halfcheetah")
+TINY = SACRecipe(
+    total_steps=300,
+    learning_starts=100,
+    batch_size=32,
+    net_arch=(32, 32),
+    eval_every=100,
+    eval_episodes=2,
+    checkpoint_every=100,
+)
+
+
+def _fill(group: LearnerGroup, k: int, env, n: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    o, a = env.obs_dim, env.act_dim
+    group.buf["observations"][k, :n, :o] = rng.normal(size=(n, o))
+    group.buf["actions"][k, :n, :a] = rng.uniform(-1, 1, (n, a))
+    group.buf["rewards"][k, :n] = rng.normal(size=n)
+    group.buf["terminals"][k, :n] = rng.random(n) < 0.05
+    group.buf["next_observations"][k, :n, :o] = rng.normal(size=(n, o))
+    group.size[k] = n
+
+
+def test_a_group_member_learns_as_it_would_alone():
+    pair = LearnerGroup([HOPPER, CHEETAH], TINY, bf16=False, capacity=500)
+    alone = LearnerGroup([HOPPER], TINY, bf16=False, capacity=500)
+    _fill(pair, 0, HOPPER, 400, 1)
+    _fill(pair, 1, CHEETAH, 400, 2)
+    _fill(alone, 0, HOPPER, 400, 1)
+    w0 = pair.actor.weights[0].detach().clone()
+    for _ in range(5):
+        pair.update()
+        alone.update()
+    a, b = pair._slices(0), alone._slices(0)
+    for name in ("actor.weights.1", "critic.weights.1", "target.weights.2", "log_alpha"):
+        torch.testing.assert_close(a[name], b[name], rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(a["actor.weights.0"][:, :11], b["actor.weights.0"][:, :11])
+    assert not torch.equal(pair.actor.weights[0], w0)  # it did learn
+    assert (pair.actor.weights[0][0, 11:] == 0).all()  # hopper's padded obs rows stay zero
+    assert pair.log_alpha[0].item() != pair.log_alpha[1].item()
+
+
+def test_padded_action_outputs_get_no_gradient():
+    pair = LearnerGroup([HOPPER, CHEETAH], TINY, bf16=False, capacity=500)
+    _fill(pair, 0, HOPPER, 400, 1)
+    _fill(pair, 1, CHEETAH, 400, 2)
+    before = pair.actor.weights[-1].detach().clone()
+    for _ in range(3):
+        pair.update()
+    after = pair.actor.weights[-1].detach()
+    da = pair.da
+    for cols in (slice(3, da), slice(da + 3, 2 * da)):  # hopper's padded mu and log-std
+        assert (after[0][:, cols] == 0).all() and (before[0][:, cols] == 0).all()
+    assert not torch.equal(after[0][:, :3], before[0][:, :3])
+    assert not torch.equal(after[1], before[1])
+
+
+def test_exported_actor_is_the_trained_policy():
+    group = LearnerGroup([HOPPER, CHEETAH], TINY, bf16=False, capacity=100)
+    obs = np.random.default_rng(0).normal(size=(2, 17)).astype(np.float32)
+    obs[0, 11:] = 0
+    with torch.no_grad():
+        det, _ = group._pi(torch.as_tensor(obs).unsqueeze(1), deterministic=True)
+        for k, env in enumerate((HOPPER, CHEETAH)):
+            mu, _ = group.actor_of(k)(torch.as_tensor(obs[k : k + 1, : env.obs_dim]))
+            torch.testing.assert_close(torch.tanh(mu)[0], det[k, 0, : env.act_dim])
+    assert (det[0, 0, 3:] == 0).all()
+
+
+def test_runs_reproduce_and_resume_from_checkpoints(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    train_group([HOPPER], [a], replace(TINY, total_steps=200), bf16=False)
+    train_group([HOPPER], [b], replace(TINY, total_steps=200), bf16=False)
+    ca, cb = torch.load(a / "checkpoint.pt"), torch.load(b / "checkpoint.pt")
+    assert set(ca) == set(cb)
+    for key in ca:  # same seed, same run, bit for bit
+        torch.testing.assert_close(ca[key], cb[key], rtol=0, atol=0)
+    first = read_replay(b, 200)
+    np.testing.assert_array_equal(read_replay(a, 200)["actions"], first["actions"])
+    train_group([HOPPER], [b], TINY, bf16=False)  # resumes at 200
+    resumed = torch.load(b / "checkpoint.pt")
+    assert not torch.equal(resumed["actor.weights.1"], cb["actor.weights.1"])
+    state = json.loads((b / "state.json").read_text())
+    assert state["steps_done"] == 300 and state["group"] == ["hopper"]
+    evals = (b / "evals.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in evals[1:]] == ["100", "200", "300"]
+    rb = read_replay(b, 300)
+    for key, v in first.items():  # the stored past is kept...
+        np.testing.assert_array_equal(rb[key][:199], v[:199])
+    assert rb["timeouts"][199] or rb["terminals"][199]  # ...and the cut episode ends there
+
+
+def test_replay_is_a_valid_trajectory_stream(tmp_path):
+    train_group([HOPPER, CHEETAH], [tmp_path / "h", tmp_path / "c"], TINY, bf16=False)
+    for env, d in ((HOPPER, "h"), (CHEETAH, "c")):
+        r = read_replay(tmp_path / d, 300)
+        assert r["observations"].shape == (300, env.obs_dim)
+        assert r["actions"].shape == (300, env.act_dim)
+        assert np.abs(r["actions"]).max() <= 1
+        r["timeouts"][-1] |= ~r["terminals"][-1]
+        t = Trajectories(**r, env_id=env.env_id, level="medium-replay")
+        for s, n in zip(t.episode_starts, t.episode_lengths, strict=True):
+            np.testing.assert_array_equal(
+                t.next_observations[s : s + n - 1], t.observations[s + 1 : s + n]
+            )
+    with pytest.raises(Exception, match="fewer"):
+        read_replay(tmp_path / "h", 301)
+
+
+def test_groups_refuse_mismatched_learners(tmp_path):
+    from dtbench.errors import UserError
+
+    train_group([HOPPER], [tmp_path / "h"], replace(TINY, total_steps=100), bf16=False)
+    with pytest.raises(UserError, match="same steps"):
+        train_group([HOPPER, CHEETAH], [tmp_path / "h", tmp_path / "c"], TINY, bf16=False)
+    with pytest.raises(UserError, match="own directory"):
+        train_group([HOPPER, CHEETAH], [tmp_path / "x", tmp_path / "x"], TINY, bf16=False)
+
+
+def test_select_ships_the_replay_prefix_and_medium_replay_uses_it(tmp_path, monkeypatch):
+    work = tmp_path / "learner"
+    train_group([HOPPER], [work], TINY, bf16=False)
+    out = tmp_path / "policies" / "hopper"
+    card = select_policies(HOPPER, work, out, episodes=2)
+    assert card["learner"].startswith("dtbench SAC") and card["learner_group"] == ["hopper"]
+    assert "dtbench behavior train hopper --seed 0" in card["retrain"]
+    step = card["medium"]["step"]
+    assert card["expert"]["step"] > step and card["replay"]["transitions"] == step
+    shipped = load(out / "replay.hdf5")
+    np.testing.assert_array_equal(shipped.actions, read_replay(work, step)["actions"])
+    monkeypatch.setenv("DTBENCH_POLICIES", str(tmp_path / "policies"))
+    monkeypatch.setenv("DTBENCH_HOME", str(tmp_path / "nohome"))  # no learner dir there
+    t = build_dataset(HOPPER, "medium-replay", 50)
+    np.testing.assert_array_equal(t.observations, shipped.observations[:50])
+    assert t.timeouts[-1] or t.terminals[-1]
+    assert t.attrs["replay_source"].endswith("replay.hdf5")
+
+
+def test_cli_trains_and_rejects_bad_input(cli, tmp_path):
+    work = tmp_path / "w"
+    r = cli("behavior", "train", "hopper", "--steps", "60", "--work", work, "--precision", "fp32")
+    assert r.code == 0, r.err
+    assert json.loads((work / "state.json").read_text())["steps_done"] == 60
+    assert len(read_replay(work, 60)["rewards"]) == 60
+    for args in (
+        ("hopper", "halfcheetah", "--work", work),
+        ("hopper", "--learner", "mine"),
+        ("hopper", "--precision", "fp16"),
+        ("hopper", "hopper"),
+        ("hopper", "--steps", "0"),
+    ):
+        r = cli("behavior", "train", *args)
+        assert r.code == 2, (args, r.err)
+        assert len(r.err.strip().splitlines()) == 1
