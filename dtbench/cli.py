@@ -71,8 +71,8 @@ def collect(
     num_envs: int = typer.Option(8, "--num-envs", help="parallel sub-envs in the vector env"),
     learner: Path = typer.Option(
         None,
-        help="medium-replay: the learner directory holding the "
-        "replay buffer [default: $DTBENCH_HOME/behavior/ENV-seedS]",
+        help="medium-replay: read this learner directory's replay buffer "
+        "[default: the shipped datasets/policies/ENV/replay.hdf5]",
     ),
     retrain: bool = typer.Option(
         False,
@@ -688,15 +688,23 @@ def bench_collect_cmd(
     num_envs: int = typer.Option(8, "--num-envs", help="sub-envs of the vector env"),
     transitions: int = typer.Option(50_000, help="transitions per timed run"),
     repeats: int = typer.Option(3, help="interleaved runs; medians are reported"),
+    learner_steps: int = typer.Option(
+        2000, help="timed SAC updates per learner variant (0 skips the learner bench)"
+    ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
-    """Collection steps/s (uniform and SAC-actor policies) against raw vector-env stepping."""
-    from dtbench.bench.collect import bench_collect
+    """Collection steps/s (uniform and SAC-actor policies) against raw vector-env stepping, and
+    the SAC learner's updates/s against Stable-Baselines3's."""
+    from dtbench.bench.collect import bench_collect, bench_learner
     from dtbench.envs import get_env
 
-    if num_envs < 1 or transitions < num_envs or repeats < 1:
-        raise UserError("--num-envs, --repeats >= 1 and --transitions >= --num-envs")
+    if num_envs < 1 or transitions < num_envs or repeats < 1 or learner_steps < 0:
+        raise UserError(
+            "--num-envs, --repeats >= 1, --transitions >= --num-envs, --learner-steps >= 0"
+        )
     res = bench_collect(get_env(env).name, num_envs, transitions, repeats)
+    if learner_steps:
+        res["learner"] = bench_learner(get_env(env).name, learner_steps)
     if as_json:
         print(json.dumps(res, indent=2))
         return
@@ -707,7 +715,15 @@ def bench_collect_cmd(
         f"{sps['collect_random']:,.0f}/s ({res['ratio_random']:.2f}×); collect with a "
         f"2×256 SAC actor {sps['collect_sac_actor']:,.0f}/s ({res['ratio_sac_actor']:.2f}×)"
     )
-    out.print("the learner is Stable-Baselines3's SAC itself: its updates/s are SB3's (1.0×)")
+    if learner_steps:
+        lr = res["learner"]
+        rates = ", ".join(
+            f"{k} {v:,.0f}/s"
+            + (f" ({lr['ratio_vs_sb3'][k]:.2f}×)" if k in lr["ratio_vs_sb3"] else "")
+            for k, v in lr["updates_per_s"].items()
+            if v is not None
+        )
+        out.print(f"SAC learner updates/s (one thread, per learner): {rates}")
 
 
 def _sigterm(signum, frame):  # noqa: ARG001

@@ -170,3 +170,36 @@ def test_cli_trains_and_rejects_bad_input(cli, tmp_path):
         r = cli("behavior", "train", *args)
         assert r.code == 2, (args, r.err)
         assert len(r.err.strip().splitlines()) == 1
+
+
+def test_sb3_learner_still_trains_and_resumes(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from dtbench.behavior.sac import train_behavior
+
+    work = tmp_path / "sb3"
+    recipe = replace(TINY, net_arch=(256, 256), batch_size=256, total_steps=200)
+    train_behavior(HOPPER, work, recipe)
+    train_behavior(HOPPER, work, replace(recipe, total_steps=300))
+    assert json.loads((work / "state.json").read_text())["steps_done"] == 300
+    assert [r.split(",")[0] for r in (work / "evals.csv").read_text().splitlines()[1:]] == [
+        "100",
+        "200",
+        "300",
+    ]
+    assert len(read_replay_any(work, 300)["rewards"]) == 300
+
+
+def read_replay_any(work, n):
+    from dtbench.behavior.shipped import replay_transitions
+
+    return replay_transitions(work, n)
+
+
+def test_learner_bench_measures_every_variant(monkeypatch):
+    from dtbench.bench import collect as bench
+
+    monkeypatch.setattr(bench, "_sb3_rate", lambda *a: 10.0)
+    res = bench.bench_learner("hopper", steps=600, warm=100)
+    rates = res["updates_per_s"]
+    assert rates["sb3"] == 10.0 and rates["dtbench_fp32"] > 0
+    assert res["ratio_vs_sb3"]["dtbench_fp32"] == pytest.approx(rates["dtbench_fp32"] / 10)

@@ -46,14 +46,11 @@ LEARNER_NAME = "dtbench SAC (batched lockstep learners, bf16 hidden layers where
 REPLAY_KEYS = ("observations", "actions", "rewards", "terminals", "timeouts", "next_observations")
 
 
-def fast_bf16_available() -> bool:
-    """bf16 matmuls pay off on CUDA and on CPUs with AMX (sapphire rapids and later)."""
-    if torch.cuda.is_available():
-        return True
-    try:
-        return "amx" in torch.backends.cpu.get_cpu_capability().lower()
-    except Exception:  # pragma: no cover - older torch
-        return False
+def fast_bf16_available(device: str = "cpu") -> bool:
+    """bf16 matmuls pay off on CUDA and on CPUs with AMX tiles (the trainer's rule)."""
+    from dtbench.train.trainer import use_bf16
+
+    return use_bf16("auto", torch.device(device))
 
 
 class StackedMLP(nn.Module):

@@ -56,3 +56,70 @@ def bench_collect(
         "ratio_random": med["collect_random"] / med["raw"],
         "ratio_sac_actor": med["collect_sac_actor"] / med["raw"],
     }
+
+
+class _Clock:
+    """A stand-in for rich's Progress that records (step, time) at each update."""
+
+    def __init__(self) -> None:
+        self.marks: list[tuple[int, float]] = []
+
+    def add_task(self, *args, **kwargs) -> int:
+        return 0
+
+    def update(self, task, completed: int, **kwargs) -> None:
+        self.marks.append((completed, time.perf_counter()))
+
+
+def _dtbench_rate(names: list[str], warm: int, steps: int, bf16: bool) -> float:
+    """Learner updates/s (env steps × learners) of a dtbench group, after `warm` steps."""
+    import tempfile
+    from pathlib import Path
+
+    from dtbench.behavior.learner import train_group
+    from dtbench.behavior.sac import SACRecipe
+
+    recipe = SACRecipe(
+        total_steps=warm + steps, learning_starts=warm, eval_every=10**9, checkpoint_every=10**9
+    )
+    clock = _Clock()
+    with tempfile.TemporaryDirectory() as d:
+        envs = [get_env(n) for n in names]
+        train_group(envs, [Path(d) / n for n in names], recipe, clock, bf16=bf16)
+    (n0, t0), (n1, t1) = next(m for m in clock.marks if m[0] > warm), clock.marks[-1]
+    return (n1 - n0) * len(names) / (t1 - t0)
+
+
+def _sb3_rate(name: str, warm: int, steps: int) -> float | None:
+    try:
+        from stable_baselines3 import SAC
+    except ImportError:
+        return None
+    from dtbench.envs import make_env
+
+    torch.set_num_threads(1)
+    model = SAC("MlpPolicy", make_env(get_env(name)), learning_starts=warm, seed=0, device="cpu")
+    model.learn(warm + 500)
+    t0 = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    return steps / (time.perf_counter() - t0)
+
+
+def bench_learner(env_name: str = "hopper", steps: int = 2000, warm: int = 1000) -> dict:
+    """SAC updates/s (one gradient step per env step, batch 256, 2×256 nets, one thread):
+    SB3's SAC against dtbench's learner alone (fp32, bf16) and in a group of the three envs."""
+    from dtbench.behavior.learner import fast_bf16_available
+
+    rates: dict[str, float | None] = {"sb3": _sb3_rate(env_name, warm, steps)}
+    rates["dtbench_fp32"] = _dtbench_rate([env_name], warm, steps, bf16=False)
+    if fast_bf16_available():
+        rates["dtbench_bf16"] = _dtbench_rate([env_name], warm, steps, bf16=True)
+        trio = ["hopper", "halfcheetah", "walker2d"]
+        rates["dtbench_bf16_group3"] = _dtbench_rate(trio, warm, steps, bf16=True)
+    base = rates["sb3"]
+    return {
+        "env_id": get_env(env_name).env_id,
+        "steps": steps,
+        "updates_per_s": rates,
+        "ratio_vs_sb3": {k: v / base for k, v in rates.items() if base and v} if base else {},
+    }
