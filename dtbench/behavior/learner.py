@@ -446,6 +446,11 @@ def train_group(
         state["recipe"] = asdict(recipe)
         state["bf16"] = bf16
         state["group"] = [e.name for e in envs]
+        # each (re)start, with its group and precision: a run resumed at the same steps
+        # with the same groups reproduces
+        state.setdefault("segments", []).append(
+            {"from_step": start, "group": state["group"], "bf16": bf16, "started_at": utc_now()}
+        )
         if start:
             group.load_slices(k, torch.load(work / "checkpoint.pt", weights_only=True))
             group.load_replay(k, work / "replay.npz")

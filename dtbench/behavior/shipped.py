@@ -108,6 +108,7 @@ def select_policies(
         ),
         "learner_group": state.get("group", [env.name]),
         "learner_bf16": state.get("bf16", False),
+        "learner_segments": state.get("segments", []),
         "recipe": state["recipe"],
         "seed": state["recipe"]["seed"],
         "learner_steps_total": state["steps_done"],
@@ -155,9 +156,11 @@ def _retrain_command(env: EnvInfo, state: dict) -> str:
     if group is None:  # an SB3 learner
         train = f"dtbench behavior train {env.name} --learner sb3 --seed {seed}"
     else:
-        train = f"dtbench behavior train {' '.join(group)} --seed {seed}"
-    steps = state["recipe"]["total_steps"]
-    return f"{train} --steps {steps} && dtbench behavior select {env.name}"
+        first = state.get("segments", [{}])[0]
+        group = first.get("group", group)
+        precision = "bf16" if first.get("bf16", state.get("bf16")) else "fp32"
+        train = f"dtbench behavior train {' '.join(group)} --seed {seed} --precision {precision}"
+    return f"{train} --steps {state['steps_done']} && dtbench behavior select {env.name}"
 
 
 def shipped_replay(env: EnvInfo) -> Trajectories | None:
