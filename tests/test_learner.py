@@ -203,3 +203,22 @@ def test_learner_bench_measures_every_variant(monkeypatch):
     rates = res["updates_per_s"]
     assert rates["sb3"] == 10.0 and rates["dtbench_fp32"] > 0
     assert res["ratio_vs_sb3"]["dtbench_fp32"] == pytest.approx(rates["dtbench_fp32"] / 10)
+
+
+def test_rollout_actions_sample_the_current_policy():
+    group = LearnerGroup([HOPPER, CHEETAH], TINY, bf16=False, capacity=100)
+    obs = np.random.default_rng(0).normal(size=(2, 17)).astype(np.float32)
+    obs[0, 11:] = 0
+    group.rollout_rngs = [np.random.default_rng(7), np.random.default_rng(8)]
+    got = group.act(obs)
+    rngs = [np.random.default_rng(7), np.random.default_rng(8)]
+    for k, env in enumerate((HOPPER, CHEETAH)):
+        with torch.no_grad():
+            mu, log_std = group.actor_of(k)(torch.as_tensor(obs[k : k + 1, : env.obs_dim]))
+        eps = rngs[k].standard_normal(env.act_dim)
+        want = np.tanh(mu[0].numpy() + np.exp(log_std[0].numpy()) * eps)
+        np.testing.assert_allclose(got[k, : env.act_dim], want, rtol=1e-5, atol=1e-6)
+    assert (got[0, 3:] == 0).all()
+    with torch.no_grad():  # the numpy views follow in-place weight updates
+        group.actor.biases[-1][0, 0, 0] += 50.0
+    assert group.act(obs)[0, 0] > 0.99

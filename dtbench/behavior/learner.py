@@ -134,6 +134,8 @@ class LearnerGroup:
         for k, a in enumerate(self.act_dims):
             mask[k, 0, :a] = 1.0
         self.act_mask = mask
+        self._np_mask = mask[:, 0].cpu().numpy()
+        self._np_actor = None
         self.target_entropy = -torch.tensor(self.act_dims, dtype=torch.float32, device=device)
         lr = recipe.learning_rate
         kw = {"lr": lr, "fused": True} if device == "cpu" or device.startswith("cuda") else {}
@@ -160,6 +162,9 @@ class LearnerGroup:
         self.rngs = [np.random.default_rng([s, _seed(s, e.name, "batch"), step]) for e in self.envs]
         self.uniform = [
             np.random.default_rng([s, _seed(s, e.name, "uniform"), step]) for e in self.envs
+        ]
+        self.rollout_rngs = [
+            np.random.default_rng([s, _seed(s, e.name, "rollout"), step]) for e in self.envs
         ]
         self.gens = [
             torch.Generator(self.device).manual_seed(_seed(s, e.name, "noise") * 7919 + step)
@@ -197,13 +202,33 @@ class LearnerGroup:
         x = torch.cat([obs, act], -1).repeat(2, 1, 1)  # [2L, B, in]
         return net(x).squeeze(-1).view(2, self.L, -1)
 
-    @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """One sampled action per learner for obs [L, do] (padded): [L, da]."""
-        o = torch.as_tensor(obs, device=self.device).unsqueeze(1)
-        with self._autocast():
-            a, _ = self._pi(o)
-        return a[:, 0].cpu().numpy()
+        """One sampled action per learner for obs [L, do] (padded): [L, da].
+
+        On the CPU the actor runs in numpy on views of its fp32 weights (updated in place by
+        the optimizer): for L observations a torch call costs more in dispatch than the
+        arithmetic. The noise comes from each learner's own rollout generator.
+        """
+        if self.device != "cpu":
+            with torch.no_grad(), self._autocast():
+                a, _ = self._pi(torch.as_tensor(obs, device=self.device).unsqueeze(1))
+            return a[:, 0].cpu().numpy()
+        if self._np_actor is None:
+            self._np_actor = [
+                (w.detach().numpy(), b.detach().numpy())
+                for w, b in zip(self.actor.weights, self.actor.biases, strict=True)
+            ]
+        h = np.asarray(obs, np.float32)[:, None, :]
+        for w, b in self._np_actor[:-1]:
+            h = np.maximum(np.matmul(h, w) + b, 0.0)
+        w, b = self._np_actor[-1]
+        out = (np.matmul(h, w) + b)[:, 0]
+        mu = out[:, : self.da]
+        std = np.exp(np.clip(out[:, self.da :], LOG_STD_MIN, LOG_STD_MAX))
+        eps = np.zeros_like(mu)
+        for k, (a, g) in enumerate(zip(self.act_dims, self.rollout_rngs, strict=True)):
+            eps[k, :a] = g.standard_normal(a)
+        return (np.tanh(mu + std * eps) * self._np_mask).astype(np.float32)
 
     def actor_of(self, k: int) -> TanhGaussianActor:
         """Learner k's actor as the TanhGaussianActor that collection rolls out."""
