@@ -84,14 +84,18 @@ class StackedMLP(nn.Module):
                 bias[k, 0, cols] = torch.empty(len(cols)).uniform_(-bound, bound, generator=gens[k])
             self.weights.append(nn.Parameter(w))
             self.biases.append(nn.Parameter(bias))
+        # plain lists of the same Parameters: slicing a ParameterList builds a new module
+        # (~70 µs a slice, 4 ms an update)
+        self._layers = list(zip(self.weights, self.biases, strict=True))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x [n, B, in] → [n, B, out]: hidden layers under the caller's autocast (weight casts
         are cached for one autocast region), the output layer always in fp32."""
-        for w, b in zip(self.weights[:-1], self.biases[:-1], strict=True):
+        for w, b in self._layers[:-1]:
             x = F.relu(torch.baddbmm(b, x, w))
+        w, b = self._layers[-1]
         with torch.autocast(x.device.type, enabled=False):
-            return torch.baddbmm(self.biases[-1], x.float(), self.weights[-1])
+            return torch.baddbmm(b, x.float(), w)
 
 
 class LearnerGroup:
