@@ -119,6 +119,7 @@ def select_policies(
             "[1/3, 1/2] of the expert's return (else closest to 5/12)"
         ),
         "retrain": _retrain_command(env, state),
+        "training_evaluations": [{"step": step, "return_mean": ret} for step, ret in sorted(evals)],
         "selected_at": utc_now(),
     }
     for name, step in (("expert", expert_step), ("medium", medium_step)):
