@@ -120,7 +120,7 @@ def run_cell(job: dict[str, Any]) -> dict[str, Any]:
             if run.exists():
                 shutil.rmtree(run)  # a directory without run.json holds nothing to resume
             tr, _ = start_run(Path(job["dataset"]), cfg, run)
-            how = "started"
+            how = "trained from scratch"
         if tr is not None:
             tr.finish(tr.train())
         else:
