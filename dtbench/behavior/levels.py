@@ -101,6 +101,8 @@ def build_dataset(
         shipped = None if learner_dir else shipped_replay(env)
         if shipped is not None:
             arrays = {k: getattr(shipped, k) for k in REPLAY_KEYS}
+            if arrays["next_observations"] is None:
+                del arrays["next_observations"]  # optional in the format
             source = str(policies_root() / env.name / "replay.hdf5")
         else:
             work = learner_dir or default_learner_dir(env, int(card["seed"]))
