@@ -467,7 +467,9 @@ app.add_typer(behavior_app, name="behavior")
 @behavior_app.command("train")
 def behavior_train(
     envs: list[str] = typer.Argument(
-        ..., help="hopper, halfcheetah, walker2d: one or more, trained together in one group"
+        ...,
+        metavar="ENV",
+        help="hopper, halfcheetah, walker2d: one or more, trained together in one group",
     ),
     steps: int = typer.Option(None, help="total env steps [default: the recipe's 1,000,000]"),
     seed: int = typer.Option(0, help="learner seed"),
