@@ -22,7 +22,6 @@ transition it stored, in order). A group resumes from its learners' checkpoints.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -37,7 +36,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from dtbench.behavior.policy import LOG_STD_MAX, LOG_STD_MIN, TanhGaussianActor, save_actor
-from dtbench.behavior.sac import SACRecipe, _trim_evals, _write_json, evaluate_actor
+from dtbench.behavior.sac import SACRecipe, _trim_evals, _write_json, append_eval, evaluate_actor
 from dtbench.envs import EnvInfo, make_env
 from dtbench.errors import UserError
 from dtbench.provenance import package_versions, utc_now
@@ -540,7 +539,7 @@ def train_group(
                 mean, std = evaluate_actor(actor, env, recipe.eval_episodes, seed=10_000 + n)
                 last_eval[k] = mean
                 save_actor(actor, work / "snapshots" / f"{n:08d}.safetensors")
-                _append_eval(
+                append_eval(
                     work, n, mean, std, recipe.eval_episodes, wall0[k] + time.perf_counter() - t0
                 )
         if n % recipe.checkpoint_every == 0 or n == recipe.total_steps:
@@ -554,13 +553,3 @@ def train_group(
     for g in gym_envs:
         g.close()
     return [s for s, _ in states]
-
-
-def _append_eval(work: Path, n: int, mean: float, std: float, episodes: int, wall: float) -> None:
-    path = work / "evals.csv"
-    new = not path.exists()
-    with open(path, "a", newline="") as f:
-        w = csv.writer(f)
-        if new:
-            w.writerow(["step", "return_mean", "return_std", "episodes", "wall_s"])
-        w.writerow([n, f"{mean:.3f}", f"{std:.3f}", episodes, f"{wall:.1f}"])

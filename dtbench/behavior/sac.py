@@ -94,21 +94,7 @@ def _make_hooks(*args):
             mean, std = evaluate_actor(actor, self.env, self.recipe.eval_episodes, seed=10_000 + n)
             self.last_eval = mean
             save_actor(actor, self.work / "snapshots" / f"{n:08d}.safetensors")
-            path = self.work / "evals.csv"
-            new = not path.exists()
-            with open(path, "a", newline="") as f:
-                w = csv.writer(f)
-                if new:
-                    w.writerow(["step", "return_mean", "return_std", "episodes", "wall_s"])
-                w.writerow(
-                    [
-                        n,
-                        f"{mean:.3f}",
-                        f"{std:.3f}",
-                        self.recipe.eval_episodes,
-                        f"{self.wall():.1f}",
-                    ]
-                )
+            append_eval(self.work, n, mean, std, self.recipe.eval_episodes, self.wall())
 
         def wall(self) -> float:
             return self.wall0 + time.perf_counter() - self.t0
@@ -217,6 +203,17 @@ def train_behavior(
         model.learn(remaining, callback=hooks, reset_num_timesteps=False)
         hooks._checkpoint(model.num_timesteps)
     return state
+
+
+def append_eval(work: Path, n: int, mean: float, std: float, episodes: int, wall: float) -> None:
+    """One row of a learner's evals.csv (step, return_mean, return_std, episodes, wall_s)."""
+    path = work / "evals.csv"
+    new = not path.exists()
+    with open(path, "a", newline="") as f:
+        w = csv.writer(f)
+        if new:
+            w.writerow(["step", "return_mean", "return_std", "episodes", "wall_s"])
+        w.writerow([n, f"{mean:.3f}", f"{std:.3f}", episodes, f"{wall:.1f}"])
 
 
 def _trim_evals(work: Path, step: int) -> None:
