@@ -426,11 +426,17 @@ def study(
         None, "--out", "-o", help="study directory [default: studies/NAME]"
     ),
     list_: bool = typer.Option(False, "--list", help="list the shipped studies"),
+    env: list[str] = typer.Option(
+        None, help="run only this env's cells (repeatable); the others stay pending"
+    ),
+    workers: int = typer.Option(
+        None, help="cells at once (local executor) [default: cores / threads_per_cell]"
+    ),
 ) -> None:
     """Run a grid end to end: datasets, training, sweeps, report; resumable."""
     from rich.live import Live
 
-    from dtbench.study.runner import run_study, write_study_report
+    from dtbench.study.runner import run_study, select_cells, write_study_report
     from dtbench.study.spec import load_study, shipped_studies
 
     if list_:
@@ -442,18 +448,32 @@ def study(
         raise UserError("give a study name or file (dtbench study --list shows the shipped ones)")
     if executor not in ("local", "ray"):
         raise UserError(f"unknown executor '{executor}': local or ray")
+    if workers is not None and workers < 1:
+        raise UserError(f"--workers must be >= 1, got {workers}")
     s = load_study(name)
+    chosen = {c.name for c in select_cells(s, env)}
     target = out_dir or Path("studies") / s.name
-    err.print(f"study {s.name}: {len(s.cells)} cells, {len(s.datasets)} datasets -> {target}")
+    part = f" ({len(chosen)} of them now)" if len(chosen) < len(s.cells) else ""
+    err.print(f"study {s.name}: {len(s.cells)} cells{part}, {len(s.datasets)} datasets -> {target}")
     with Live(_cells_table({}), console=err, refresh_per_second=4, transient=False) as live:
-        cells = run_study(s, target, executor, address, live=lambda c: live.update(_cells_table(c)))
+        cells = run_study(
+            s,
+            target,
+            executor,
+            address,
+            live=lambda c: live.update(_cells_table(c)),
+            envs=env,
+            workers=workers,
+        )
     rep = write_study_report(s, target)
-    failed = [k for k, c in cells.items() if c.get("status") != "done"]
+    failed = [k for k, c in cells.items() if k in chosen and c.get("status") != "done"]
     if rep is not None:
         err.print(f"report: {rep / 'report.md'}")
     for k in failed:
         err.print(f"[red]failed[/] {k}: {cells[k].get('error')}")
-    err.print(f"{len(cells) - len(failed)}/{len(cells)} cells done")
+    done = sum(c.get("status") == "done" for c in cells.values())
+    n = len(chosen)
+    err.print(f"{n - len(failed)}/{n} cells done ({done}/{len(cells)} in the study)")
     if failed:
         raise typer.Exit(1)
 

@@ -82,8 +82,24 @@ def test_report_finds_boundaries_and_writes_every_artifact(tmp_path):
     s = r.scores.set_index("label")
     assert s.loc["dt K=20", "seeds"] == 3 and s.loc["dt K=20", "score_target"] == 3600.0
     assert np.isfinite(s.loc["dt K=20", "score_ci_low"])
+    # comparisons: only models on the same dataset, the newer/longer-context one as A
+    cmp = r.comparisons
+    assert len(cmp) == 1
+    row = cmp.iloc[0]
+    assert (row.dataset, row.a, row.b) == ("hopper-medium-expert", "dt K=20", "bc K=20")
+    truth = float(HOPPER.normalize(np.array([1800.0]))[0] - HOPPER.normalize(np.array([1200.0]))[0])
+    assert abs(row["diff"] - truth) < 3 and row.diff_ci_low < truth < row.diff_ci_high
+    xa = s.loc["dt K=20"]
+    from scipy import stats as st
+
+    dt_seeds = r.curves[[c.label for c in r.curves].index("dt K=20")].score_per_seed()
+    bc_seeds = r.curves[[c.label for c in r.curves].index("bc K=20")].score_per_seed()
+    assert row.welch_p == pytest.approx(st.ttest_ind(dt_seeds, bc_seeds, equal_var=False).pvalue)
+    assert row.score_a == pytest.approx(xa.score_mean)
+    assert row.relative_diff == pytest.approx(row["diff"] / row.score_b)
     out = write_report(r, tmp_path / "rep")
     for f in (
+        "tables/comparisons.csv",
         "report.md",
         "report.html",
         "tables/scores.csv",

@@ -190,3 +190,51 @@ def test_a_dead_worker_fails_its_cells_not_the_study(tmp_path, monkeypatch):
 
 def _die(job):
     os._exit(9)
+
+
+def test_env_filter_runs_part_of_a_study_and_keeps_the_rest(cli, tmp_path):
+    two = tmp_path / "two.toml"
+    two.write_text(
+        tiny(tmp_path)
+        .read_text()
+        .replace('envs = ["hopper"]', 'envs = ["hopper", "walker2d"]')
+        .replace('models = ["dt", "ddt"]', 'models = ["dt"]')
+    )
+    out = tmp_path / "out"
+    r = cli("study", two, "--out", out, "--env", "hopper", "--workers", "1")
+    assert r.code == 0, r.err
+    doc = json.loads((out / "study.json").read_text())
+    state = doc["cells"]
+    assert state["hopper-random__dt__seed0"]["status"] == "done"
+    assert state["walker2d-random__dt__seed0"]["status"] == "pending"
+    assert not (out / "datasets" / "walker2d-random.hdf5").exists()
+    assert doc["datasets"]["hopper-random"]["transitions"] == 2000
+    assert doc["datasets"]["hopper-random"]["collect_s"] > 0
+    cell = state["hopper-random__dt__seed0"]
+    assert cell["train_s"] > 0 and cell["sweep_s"] > 0
+    assert "1/1 cells done (1/2 in the study)" in r.err
+
+    r = cli("study", two, "--out", out, "--env", "walker2d")
+    assert r.code == 0, r.err
+    state = json.loads((out / "study.json").read_text())["cells"]
+    assert [c["status"] for c in state.values()] == ["done", "done"]
+    assert state["hopper-random__dt__seed0"]["resumed"] == "trained from scratch"  # untouched
+
+    r = cli("study", two, "--out", out, "--env", "halfcheetah")
+    assert r.code == 2 and "not in study" in r.err
+    r = cli("study", two, "--out", out, "--workers", "0")
+    assert r.code == 2 and "--workers" in r.err
+
+
+def test_cells_run_seed_major():
+    from dtbench.study.runner import select_cells
+
+    s = load_study("seed-study-cpu")
+    order = select_cells(s, None)
+    assert len(order) == len(s.cells) == 72
+    assert {c.seed for c in order[:24]} == {0} and {c.seed for c in order[-24:]} == {2}
+    hop = select_cells(s, ["hopper"])
+    assert len(hop) == 36 and all(c.env == "hopper" for c in hop)
+    assert {(c.level, c.model, c.context) for c in hop[:12]} == {
+        (c.level, c.model, c.context) for c in hop if c.seed == 0
+    }

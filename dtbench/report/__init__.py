@@ -19,6 +19,7 @@ from dtbench.report.tables import (
     ablation_table,
     boundaries_table,
     build_curves,
+    comparison_table,
     cost_table,
     scores_table,
 )
@@ -31,6 +32,7 @@ class Report:
     ablations: pd.DataFrame
     boundaries: pd.DataFrame
     cost: pd.DataFrame
+    comparisons: pd.DataFrame
     skipped: list[tuple[str, str]]
     protocol: list[str]
     by_label: dict  # (dataset, label) -> Boundary, for the figures
@@ -79,12 +81,14 @@ def build(paths: list[Path], n_boot: int = 300) -> Report:
     curves = build_curves(inputs)
     scores = scores_table(curves)
     bounds, by_label = boundaries_table(curves, n_boot=n_boot)
+    cost = cost_table(curves)
     return Report(
         curves,
         scores,
         ablation_table(scores),
         bounds,
-        cost_table(curves),
+        cost,
+        comparison_table(curves, cost),
         inputs.skipped,
         _protocol(curves),
         by_label,
@@ -128,6 +132,19 @@ BOUND_COLS = {
     "tracking_error": "tracking error",
     "r2": "R²",
 }
+COMPARE_COLS = {
+    "dataset": "dataset",
+    "a": "A",
+    "b": "B",
+    "score_a": "score A",
+    "score_b": "score B",
+    "diff": "A − B",
+    "diff_ci_low": "CI low",
+    "diff_ci_high": "CI high",
+    "welch_p": "Welch p",
+    "relative_diff": "(A − B) / B",
+    "train_speed_ratio": "train speed A / B",
+}
 COST_COLS = {
     "dataset": "dataset",
     "label": "model",
@@ -164,6 +181,15 @@ def _tables(r: Report) -> list[tuple[str, str, pd.DataFrame, dict[str, str], int
             "Targets and g* in normalized units.",
             r.boundaries,
             BOUND_COLS,
+            2,
+        ),
+        (
+            "Comparisons",
+            "Every pair of models on a dataset: the score difference A − B, a 95% Welch "
+            "interval and Welch's t-test across training seeds (– with one seed), the "
+            "difference relative to B, and the ratio of training steps/s.",
+            r.comparisons,
+            COMPARE_COLS,
             2,
         ),
         (
@@ -240,6 +266,7 @@ def write_report(r: Report, out: Path, force: bool = False) -> Path:
         r.ablations.to_csv(tmp / "tables" / "ablations.csv")
         r.boundaries.to_csv(tmp / "tables" / "boundaries.csv", index=False)
         r.cost.to_csv(tmp / "tables" / "cost.csv", index=False)
+        r.comparisons.to_csv(tmp / "tables" / "comparisons.csv", index=False)
         figs = []
         for paths in (
             response_figure(r.curves, r.by_label, tmp / "figures"),

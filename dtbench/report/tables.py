@@ -193,3 +193,82 @@ def ablation_table(scores: pd.DataFrame) -> pd.DataFrame:
     )
     wide.columns.name = None
     return wide.fillna("")
+
+
+# Which side of a pair comes first: the newer method, then the longer context, so that
+# "ddt − dt", "dt K=20 − dt K=1" and "dt − bc" read as the seed papers state their claims.
+_MODEL_ORDER = ("ddt", "dt", "bc")
+
+
+def _pair_rank(c: Curve) -> tuple:
+    m = c.p["model"]
+    return (
+        _MODEL_ORDER.index(m) if m in _MODEL_ORDER else len(_MODEL_ORDER),
+        m,
+        -c.p["context"],
+        c.label,
+    )
+
+
+def comparison_table(curves: list[Curve], cost: pd.DataFrame) -> pd.DataFrame:
+    """Every pair of models on one dataset: score difference A − B with a 95% Welch
+    interval and Welch's t-test across training seeds, the relative difference, and the
+    ratio of training throughput."""
+    sps = {(r.dataset, r.label): r.train_steps_per_s for r in cost.itertuples()}
+    rows = []
+    by_ds: dict[str, list[Curve]] = {}
+    for c in curves:
+        by_ds.setdefault(c.dataset, []).append(c)
+    for ds, cs in by_ds.items():
+        cs = sorted(cs, key=_pair_rank)
+        for i, a in enumerate(cs):
+            for b in cs[i + 1 :]:
+                xa, xb = a.score_per_seed(), b.score_per_seed()
+                diff = float(xa.mean() - xb.mean())
+                lo = hi = p = float("nan")
+                if len(xa) > 1 and len(xb) > 1:
+                    va, vb = xa.var(ddof=1) / len(xa), xb.var(ddof=1) / len(xb)
+                    se = float(np.sqrt(va + vb))
+                    if se > 0:
+                        dof = (va + vb) ** 2 / (va**2 / (len(xa) - 1) + vb**2 / (len(xb) - 1))
+                        half = float(stats.t.ppf(0.975, dof) * se)
+                        lo, hi = diff - half, diff + half
+                        p = float(2 * stats.t.sf(abs(diff) / se, dof))
+                sa, sb = sps.get((ds, a.label)), sps.get((ds, b.label))
+                rows.append(
+                    {
+                        "dataset": ds,
+                        "a": a.label,
+                        "b": b.label,
+                        "seeds_a": len(xa),
+                        "seeds_b": len(xb),
+                        "score_a": float(xa.mean()),
+                        "score_b": float(xb.mean()),
+                        "diff": diff,
+                        "diff_ci_low": lo,
+                        "diff_ci_high": hi,
+                        "welch_p": p,
+                        "relative_diff": diff / abs(float(xb.mean()))
+                        if float(xb.mean()) != 0
+                        else float("nan"),
+                        "train_speed_ratio": sa / sb if sa and sb else None,
+                    }
+                )
+    return pd.DataFrame(
+        rows,
+        columns=[
+            "dataset",
+            "a",
+            "b",
+            "seeds_a",
+            "seeds_b",
+            "score_a",
+            "score_b",
+            "diff",
+            "diff_ci_low",
+            "diff_ci_high",
+            "welch_p",
+            "relative_diff",
+            "train_speed_ratio",
+        ],
+    )

@@ -28,15 +28,19 @@ from dtbench.study.spec import Cell, Study
 STATE = "study.json"
 
 
-def prepare_datasets(study: Study, out: Path, progress=None) -> dict[str, Path]:
+def prepare_datasets(
+    study: Study, out: Path, progress=None, envs: set[str] | None = None, state=None
+) -> dict[str, Path]:
     """Collect each (env, level) dataset once; reuse a valid file made with the same seed
-    and size."""
+    and size. `envs` limits it to those envs; `state` records each collection's wall time."""
     from dtbench.behavior.levels import build_dataset
     from dtbench.data.format import load, save
     from dtbench.envs import get_env
 
     paths = {}
     for env_name, level in study.datasets:
+        if envs is not None and env_name not in envs:
+            continue
         path = out / "datasets" / f"{env_name}-{level}.hdf5"
         if path.exists():
             try:
@@ -49,10 +53,18 @@ def prepare_datasets(study: Study, out: Path, progress=None) -> dict[str, Path]:
             if not same:
                 path.unlink()
         if not path.exists():
+            t0 = time.perf_counter()
             t = build_dataset(
                 get_env(env_name), level, study.transitions, seed=study.data_seed, progress=progress
             )
             save(t, path)
+            if state is not None:
+                state.dataset(
+                    f"{env_name}-{level}",
+                    transitions=t.num_transitions,
+                    collect_s=round(time.perf_counter() - t0, 1),
+                    collected_at=utc_now(),
+                )
         paths[f"{env_name}-{level}"] = path
     return paths
 
@@ -125,9 +137,17 @@ def run_cell(job: dict[str, Any]) -> dict[str, Any]:
             tr.finish(tr.train())
         else:
             how = "trained before"
+        t1 = time.perf_counter()
         s = run_sweep(run, job["targets"], job["episodes"], max_steps=job["max_steps"])
         write_sweep(s, run / "sweep", force=True)
-        return {"status": "done", "resumed": how, "wall_s": time.perf_counter() - t0}
+        t2 = time.perf_counter()
+        return {
+            "status": "done",
+            "resumed": how,
+            "wall_s": t2 - t0,
+            "train_s": round(t1 - t0, 1),
+            "sweep_s": round(t2 - t1, 1),
+        }
     except UserError as e:
         return {"status": "failed", "error": str(e), "wall_s": time.perf_counter() - t0}
     except Exception as e:  # a bug in a cell must not stop the other cells
@@ -136,16 +156,19 @@ def run_cell(job: dict[str, Any]) -> dict[str, Any]:
 
 
 class StateFile:
-    def __init__(self, out: Path, study: Study) -> None:
+    """study.json. The cells to run now start as pending; the others keep their state."""
+
+    def __init__(self, out: Path, study: Study, now: set[str] | None = None) -> None:
         self.path = out / STATE
-        old = json.loads(self.path.read_text()).get("cells", {}) if self.path.exists() else {}
-        self.cells: dict[str, dict] = {
-            c.name: {
-                "status": "pending",
-                **{k: v for k, v in old.get(c.name, {}).items() if k != "status"},
-            }
-            for c in study.cells
-        }
+        doc = json.loads(self.path.read_text()) if self.path.exists() else {}
+        old = doc.get("cells", {})
+        self.datasets: dict[str, dict] = doc.get("datasets", {})
+        self.cells: dict[str, dict] = {}
+        for c in study.cells:
+            before = old.get(c.name, {})
+            if now is None or c.name in now:
+                before = {k: v for k, v in before.items() if k != "status"}
+            self.cells[c.name] = {"status": "pending", **before}
         self.study = study
         self.write()
 
@@ -153,11 +176,20 @@ class StateFile:
         self.cells[name].update(kw, updated_at=utc_now())
         self.write()
 
+    def dataset(self, key: str, **kw) -> None:
+        self.datasets[key] = kw
+        self.write()
+
     def write(self) -> None:
         tmp = self.path.with_name(f".{STATE}.tmp-{os.getpid()}")
         tmp.write_text(
             json.dumps(
-                {"name": self.study.name, "source": self.study.source, "cells": self.cells},
+                {
+                    "name": self.study.name,
+                    "source": self.study.source,
+                    "datasets": self.datasets,
+                    "cells": self.cells,
+                },
                 indent=2,
             )
             + "\n"
@@ -178,13 +210,18 @@ def _exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-def local_executor(jobs: list[dict], threads: int, on_event: Callable) -> None:
-    """Cells in parallel processes, as many as the cores allow at `threads` each."""
+def local_executor(
+    jobs: list[dict], threads: int, on_event: Callable, workers: int | None = None
+) -> None:
+    """Cells in parallel processes: `workers` at once, by default as many as the cores
+    allow at `threads` each."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
     from multiprocessing import get_context
 
-    workers = max(1, min(len(jobs), (os.cpu_count() or 1) // threads))
+    if workers is None:
+        workers = (os.cpu_count() or 1) // threads
+    workers = max(1, min(len(jobs), workers))
     if workers == 1:
         for job in jobs:
             on_event(job["cell"], {"status": "running"})
@@ -241,16 +278,45 @@ def ray_executor(
             ray.shutdown()
 
 
+def select_cells(study: Study, envs: list[str] | None) -> list[Cell]:
+    """The cells to run now, seed-major: every configuration's first seed before any second
+    one, so that a study stopped part-way has the whole grid at fewer seeds. `envs` limits
+    the run to those envs (the others stay pending in study.json)."""
+    from dtbench.envs import get_env
+
+    chosen = study.cells
+    if envs:
+        names = {get_env(e).name for e in envs}
+        missing = names - {c.env for c in study.cells}
+        if missing:
+            raise UserError(
+                f"--env {', '.join(sorted(missing))}: not in study {study.name} "
+                f"(its envs: {', '.join(dict.fromkeys(c.env for c in study.cells))})"
+            )
+        chosen = [c for c in study.cells if c.env in names]
+    seeds = list(dict.fromkeys(c.seed for c in study.cells))
+    return sorted(chosen, key=lambda c: seeds.index(c.seed))
+
+
 def run_study(
-    study: Study, out: Path, executor: str = "local", address: str | None = None, live=None
+    study: Study,
+    out: Path,
+    executor: str = "local",
+    address: str | None = None,
+    live=None,
+    envs: list[str] | None = None,
+    workers: int | None = None,
 ) -> dict[str, dict]:
-    """The whole study; returns each cell's final state."""
+    """The study's cells (those of `envs` only, when given); returns every cell's state."""
     out = Path(out)
+    chosen = select_cells(study, envs)
+    if workers is not None and workers < 1:
+        raise UserError(f"--workers must be >= 1, got {workers}")
     (out / "runs").mkdir(parents=True, exist_ok=True)
     if Path(study.source).resolve() != (out / "study.toml").resolve():
         shutil.copyfile(study.source, out / "study.toml")
-    state = StateFile(out, study)
-    datasets = prepare_datasets(study, out)
+    state = StateFile(out, study, now={c.name for c in chosen})
+    datasets = prepare_datasets(study, out, envs={c.env for c in chosen}, state=state)
 
     def on_event(name: str, info: dict) -> None:
         state.update(name, **info)
@@ -258,7 +324,7 @@ def run_study(
             live(state.cells)
 
     jobs = []
-    for c in study.cells:
+    for c in chosen:
         try:
             jobs.append(cell_job(study, c, datasets[c.dataset], out / "runs" / c.name))
         except UserError as e:  # a cell whose config is invalid fails alone
@@ -267,7 +333,7 @@ def run_study(
     if live is not None:
         live(state.cells)
     if executor == "local":
-        local_executor(jobs, study.threads_per_cell, on_event)
+        local_executor(jobs, study.threads_per_cell, on_event, workers)
     elif executor == "ray":
         ray_executor(jobs, study.threads_per_cell, on_event, address)
     else:
