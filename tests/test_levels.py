@@ -158,3 +158,16 @@ def test_select_picks_expert_and_the_earliest_medium_in_band(tmp_path, monkeypat
     replay = load(tmp_path / "out" / "replay.hdf5")  # what medium-replay is cut from
     assert replay.num_transitions == 3000 and card["replay"]["transitions"] == 3000
     np.testing.assert_array_equal(replay.observations[:, 0], np.arange(3000))
+
+
+def test_medium_range_is_a_fraction_of_expert_and_in_the_normalized_band():
+    from dtbench.behavior.shipped import medium_range
+
+    lo, hi = medium_range(HOPPER, 2990.0)  # hopper: the fraction decides
+    assert (lo, hi) == pytest.approx((2990 / 3, 2990 / 2))
+    cheetah = get_env("halfcheetah")
+    lo, hi = medium_range(cheetah, 6548.0)  # a third of expert is ~20 normalized here
+    assert cheetah.normalize(lo) == pytest.approx(25.0) and hi == pytest.approx(3274.0)
+    assert lo > 6548.0 / 3
+    lo, hi = medium_range(cheetah, 4000.0)  # expert too weak for both: the fraction alone
+    assert (lo, hi) == pytest.approx((4000 / 3, 2000.0))

@@ -24,6 +24,7 @@ from dtbench.errors import UserError
 from dtbench.provenance import utc_now
 
 MEDIUM_BAND = (1 / 3, 1 / 2)  # of the expert's return (DESIGN.md "Dataset levels")
+MEDIUM_NORMALIZED = (25.0, 60.0)  # and D4RL-normalized, the band the shipped medium must meet
 REEVAL_EPISODES = 20
 CANDIDATES = 5
 
@@ -49,6 +50,22 @@ def load_level_actor(env: EnvInfo, which: str):
     return load_actor(policies_root() / env.name / f"{which}.safetensors"), card[which]
 
 
+def medium_range(env: EnvInfo, expert_return: float) -> tuple[float, float]:
+    """The raw returns a medium policy may have: [1/3, 1/2] of the expert's return, narrowed
+    to [25, 60] D4RL-normalized. On halfcheetah a third of a 55-normalized expert is only
+    ~20 normalized (its random reference is −280), so the normalized floor decides there;
+    an empty range (an expert below 50 normalized) falls back to the fraction alone."""
+
+    def raw(n: float) -> float:
+        return env.ref_min + n / 100.0 * (env.ref_max - env.ref_min)
+
+    lo = max(MEDIUM_BAND[0] * expert_return, raw(MEDIUM_NORMALIZED[0]))
+    hi = min(MEDIUM_BAND[1] * expert_return, raw(MEDIUM_NORMALIZED[1]))
+    if lo > hi:
+        return MEDIUM_BAND[0] * expert_return, MEDIUM_BAND[1] * expert_return
+    return lo, hi
+
+
 def select_policies(
     env: EnvInfo, work: Path, out: Path | None = None, episodes: int = REEVAL_EPISODES
 ) -> dict[str, Any]:
@@ -57,7 +74,8 @@ def select_policies(
     expert: of the CANDIDATES snapshots with the best training-time evaluation, the one with
     the best mean return over `episodes` fresh stochastic episodes.
     medium: the earliest snapshot whose mean return over `episodes` episodes lies within
-    [1/3, 1/2] of the expert's; if none does, the snapshot closest to 5/12 of it.
+    [1/3, 1/2] of the expert's and within [25, 60] D4RL-normalized; if none does, the
+    snapshot closest to the middle of that range.
     """
     from dtbench.behavior.sac import evaluate_actor
 
@@ -79,7 +97,7 @@ def select_policies(
     measured = {step: measure(step) for step, _ in top}
     expert_step = max(measured, key=lambda s: measured[s][0])
     expert_ret = measured[expert_step][0]
-    lo, hi = (b * expert_ret for b in MEDIUM_BAND)
+    lo, hi = medium_range(env, expert_ret)
     medium_step = None
     closest = None
     for step, ret in sorted(evals):
@@ -92,7 +110,7 @@ def select_policies(
         if lo <= m[0] <= hi:
             medium_step = step
             break
-        gap = abs(m[0] - 5 / 12 * expert_ret)
+        gap = abs(m[0] - (lo + hi) / 2)
         if closest is None or gap < closest[0]:
             closest = (gap, step)
     if medium_step is None:
@@ -116,7 +134,8 @@ def select_policies(
         "selection": (
             f"expert: best of the {CANDIDATES} best-evaluated snapshots over "
             f"{episodes} fresh stochastic episodes; medium: earliest snapshot within "
-            "[1/3, 1/2] of the expert's return (else closest to 5/12)"
+            "[1/3, 1/2] of the expert's return and [25, 60] normalized "
+            f"({lo:.0f}–{hi:.0f} here; else the closest to the middle)"
         ),
         "retrain": _retrain_command(env, state),
         "training_evaluations": [{"step": step, "return_mean": ret} for step, ret in sorted(evals)],
