@@ -8,7 +8,7 @@ import pytest
 
 from dtbench.behavior.levels import build_dataset
 from dtbench.behavior.policy import load_actor
-from dtbench.behavior.shipped import policies_root
+from dtbench.behavior.shipped import medium_range, policies_root
 from dtbench.data.format import load
 from dtbench.envs import get_env
 
@@ -31,6 +31,8 @@ def test_card_files_and_bands(name):
     assert expert["normalized"] >= EXPERT_MIN[name]
     assert MEDIUM_BAND[0] <= medium["normalized"] <= MEDIUM_BAND[1]
     assert medium["step"] < expert["step"] <= card["learner_steps_total"]
+    lo, hi = medium_range(env, expert["return_mean"])  # the selection rule held
+    assert lo <= medium["return_mean"] <= hi
     for which in ("expert", "medium"):
         c = card[which]
         assert c["normalized"] == pytest.approx(float(env.normalize(c["return_mean"])))
