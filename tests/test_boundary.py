@@ -27,6 +27,7 @@ def test_linear_curve_follows():
     b = analyze(curve(lambda t: 5 + 0.9 * t))
     assert b.classification == "follows" and b.shape == "linear"
     assert b.slope == pytest.approx(0.9, abs=0.05)
+    assert b.slope_ci_low < 0.9 < b.slope_ci_high and b.slope_ci_high - b.slope_ci_low < 0.1
     assert b.spearman > 0.95
     assert (b.controllable_low, b.controllable_high) == (0.0, 120.0)
     assert b.g_star is None
@@ -40,6 +41,7 @@ def test_hinge_at_half_saturates_there():
     assert b.g_star_ci_low <= 60 <= b.g_star_ci_high
     assert b.g_star_ci_high - b.g_star_ci_low < 15
     assert b.g_star_of_dataset_best == pytest.approx(0.6, abs=0.03)
+    assert b.g_star_of_max_target == pytest.approx(0.5, abs=0.03)
     assert b.controllable_low == 0.0 and b.controllable_high == pytest.approx(60, abs=3)
 
 
@@ -74,4 +76,14 @@ def test_noisy_curve_is_erratic():
 def test_single_seed_and_bootstrap_are_reproducible():
     df = curve(lambda t: min(t, 60.0), seeds=1)
     a, b = analyze(df), analyze(df)
-    assert a == b and a.n_seeds == 1 and a.n_targets == 13 and a.n_episodes == 65
+    assert a == b and a.slope_ci_low is None
+    assert a.n_seeds == 1 and a.n_targets == 13 and a.n_episodes == 65
+
+
+def test_slope_interval_spans_the_seeds_disagreement():
+    """Seeds with slopes 0.2, 0.5 and 0.8: the interval is wide and covers their mean."""
+    rows = [(s, t, b * t) for s, b in enumerate((0.2, 0.5, 0.8)) for t in TARGETS for _ in range(3)]
+    b = analyze(pd.DataFrame(rows, columns=["seed", "target", "return"]))
+    assert b.slope == pytest.approx(0.5)
+    half = 4.303 * 0.3 / np.sqrt(3)  # t(0.975, 2) · std / √3
+    assert (b.slope_ci_low, b.slope_ci_high) == pytest.approx((0.5 - half, 0.5 + half), abs=1e-3)

@@ -123,6 +123,9 @@ class Boundary:
     controllable_low: float | None  # targets over which the fitted local slope ≥ 0.25
     controllable_high: float | None
     slope: float  # OLS slope of achieved vs target over the tested range
+    slope_ci_low: float | None  # 95% t-interval of the per-seed slopes (None with one seed)
+    slope_ci_high: float | None
+    g_star_of_max_target: float | None  # g* as a fraction of the highest tested target
     spearman: float  # rank correlation of target and mean achieved
     tracking_error: float  # mean |achieved − target| over targets (vs the oracle)
     r2: float  # of the best shape, on the target means
@@ -215,6 +218,17 @@ def analyze_curve(
     xs = np.unique(x)
     means = np.array([y[x == v].mean() for v in xs])
     slope = float(np.polyfit(xs, means, 1)[0]) if len(xs) > 1 else float("nan")
+    s_lo = s_hi = None
+    per_seed = []
+    for _, sub in df.groupby("seed"):
+        sx = np.unique(sub["x"])
+        if len(sx) > 1:
+            sm = [sub["y"][sub["x"] == v].mean() for v in sx]
+            per_seed.append(float(np.polyfit(sx, sm, 1)[0]))
+    if len(per_seed) > 1:
+        half = stats.t.ppf(0.975, len(per_seed) - 1) * np.std(per_seed, ddof=1)
+        half /= np.sqrt(len(per_seed))
+        s_lo, s_hi = float(np.mean(per_seed) - half), float(np.mean(per_seed) + half)
     # a constant curve has no rank order: report no correlation rather than NaN
     varies = len(xs) > 2 and np.ptp(means) > 0
     rho = float(stats.spearmanr(xs, means).statistic) if varies else 0.0
@@ -240,6 +254,9 @@ def analyze_curve(
         controllable_low=lo,
         controllable_high=hi,
         slope=slope,
+        slope_ci_low=s_lo,
+        slope_ci_high=s_hi,
+        g_star_of_max_target=None if g is None else g / float(xs.max()),
         spearman=rho,
         tracking_error=float(np.abs(means - xs).mean()),
         r2=float(r2),
