@@ -42,6 +42,7 @@ def test_hinge_at_half_saturates_there():
     assert b.g_star_ci_high - b.g_star_ci_low < 15
     assert b.g_star_of_dataset_best == pytest.approx(0.6, abs=0.03)
     assert b.g_star_of_max_target == pytest.approx(0.5, abs=0.03)
+    assert b.rising_slope == pytest.approx(1.0, abs=0.1)
     assert b.controllable_low == 0.0 and b.controllable_high == pytest.approx(60, abs=3)
 
 

@@ -15,7 +15,7 @@ from dtbench.report import build, write_report
 HOPPER = get_env("hopper")
 
 
-def synthetic_sweep(out, model, train_seed, fn, level="medium-expert", noise=30.0):
+def synthetic_sweep(out, model, train_seed, fn, level="medium-expert", noise=30.0, context=20):
     """A sweep directory whose achieved returns follow fn(target) (raw units)."""
     rng = np.random.default_rng(train_seed)
     targets = np.linspace(0, 3600, 10)
@@ -38,7 +38,7 @@ def synthetic_sweep(out, model, train_seed, fn, level="medium-expert", noise=30.
     protocol = {
         "run": str(out),
         "model": model,
-        "context": 20,
+        "context": context,
         "timestep_embedding": "lookup",
         "residual": "plain",
         "train_seed": train_seed,
@@ -229,3 +229,45 @@ def test_html_renders_in_headless_chromium(tmp_path):
         check=False,
     )
     assert shot.is_file() and shot.stat().st_size > 50_000  # a page with tables and figures
+
+
+def test_seed_study_claims_script_reads_the_report(tmp_path):
+    """docs/results/seed-study-cpu/claims.py on curves whose verdicts are known."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "docs" / "results" / "seed-study-cpu" / "claims.py"
+    spec = importlib.util.spec_from_file_location("claims", path)
+    claims = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(claims)
+
+    # dataset best 3300 raw = 102 normalized; hinge plateau there for medium-replay
+    curves = {
+        ("medium-replay", "dt", 20): lambda t: min(t, 3300.0),
+        ("medium-replay", "dt", 1): lambda t: min(t, 3300.0),
+        ("medium-replay", "bc", 20): lambda t: 1000.0,
+        ("medium-expert", "dt", 20): lambda t: min(t, 1800.0),  # half the 3600 maximum
+        ("medium-expert", "dt", 1): lambda t: 900.0,
+        ("medium-expert", "ddt", 20): lambda t: min(t, 1800.0) - 300.0,  # clearly worse
+        ("medium", "dt", 20): lambda t: 1500.0,
+    }
+    for (level, model, k), fn in curves.items():
+        for s in range(3):
+            synthetic_sweep(
+                tmp_path / "in" / f"{level}-{model}{k}-{s}", model, s, fn, level=level, context=k
+            )
+    write_report(build([tmp_path / "in"], n_boot=50), tmp_path / "rep")
+    table = claims.main(tmp_path / "rep")
+    verdicts = {
+        line.split(" | ")[0].strip("| ")[:2]: line.rsplit("**", 2)[1]
+        for line in table.splitlines()
+        if line.startswith("| ") and "**" in line
+    }
+    assert verdicts == {
+        "1.": "reproduces",
+        "2.": "reproduces",
+        "3.": "reproduces",
+        "4.": "reproduces",
+        "5.": "does not reproduce",
+        "6.": "reproduces",
+    }, table

@@ -126,6 +126,7 @@ class Boundary:
     slope_ci_low: float | None  # 95% t-interval of the per-seed slopes (None with one seed)
     slope_ci_high: float | None
     g_star_of_max_target: float | None  # g* as a fraction of the highest tested target
+    rising_slope: float | None  # b of the kept linear or hinge shape (its slope before g*)
     spearman: float  # rank correlation of target and mean achieved
     tracking_error: float  # mean |achieved − target| over targets (vs the oracle)
     r2: float  # of the best shape, on the target means
@@ -257,6 +258,7 @@ def analyze_curve(
         slope_ci_low=s_lo,
         slope_ci_high=s_hi,
         g_star_of_max_target=None if g is None else g / float(xs.max()),
+        rising_slope=best.params["b"] if best.shape in ("linear", "hinge") else None,
         spearman=rho,
         tracking_error=float(np.abs(means - xs).mean()),
         r2=float(r2),

@@ -128,6 +128,7 @@ BOUND_COLS = {
     "controllable_low": "controllable from",
     "controllable_high": "to",
     "g_star_of_max_target": "g* / max target",
+    "rising_slope": "slope to g*",
     "slope": "slope",
     "slope_ci_low": "slope CI low",
     "slope_ci_high": "slope CI high",
