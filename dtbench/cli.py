@@ -417,6 +417,33 @@ def _cells_table(cells: dict[str, dict]):
     return table
 
 
+def _cell_logger():
+    """A study's `live` callback for a non-terminal stderr: a timestamped line per cell
+    that reaches done or failed."""
+    from dtbench.provenance import utc_now
+
+    seen: dict[str, str] | None = None
+
+    def log(cells: dict[str, dict]) -> None:
+        nonlocal seen
+        if seen is None:  # the state the study starts from: cells not run now keep theirs
+            seen = {name: c.get("status", "pending") for name, c in cells.items()}
+        for name, c in cells.items():
+            st = c.get("status", "pending")
+            if st in ("done", "failed") and seen.get(name) != st:
+                if st == "done":
+                    times = ", ".join(
+                        f"{k} {c[k + '_s']:.0f} s" for k in ("train", "sweep") if c.get(k + "_s")
+                    )
+                    detail = f"{c.get('resumed', '')}" + (f" ({times})" if times else "")
+                else:
+                    detail = c.get("error", "")
+                err.print(f"{utc_now()} {st} {name}: {detail}", soft_wrap=True)
+            seen[name] = st
+
+    return log
+
+
 @app.command()
 def study(
     name: str = typer.Argument(None, help="a shipped study (see --list) or a study .toml file"),
@@ -455,15 +482,20 @@ def study(
     target = out_dir or Path("studies") / s.name
     part = f" ({len(chosen)} of them now)" if len(chosen) < len(s.cells) else ""
     err.print(f"study {s.name}: {len(s.cells)} cells{part}, {len(s.datasets)} datasets -> {target}")
-    with Live(_cells_table({}), console=err, refresh_per_second=4, transient=False) as live:
+    if err.is_terminal:
+        with Live(_cells_table({}), console=err, refresh_per_second=4, transient=False) as live:
+            cells = run_study(
+                s,
+                target,
+                executor,
+                address,
+                live=lambda c: live.update(_cells_table(c)),
+                envs=env,
+                workers=workers,
+            )
+    else:  # a log file: one line per cell that finishes or fails, as it happens
         cells = run_study(
-            s,
-            target,
-            executor,
-            address,
-            live=lambda c: live.update(_cells_table(c)),
-            envs=env,
-            workers=workers,
+            s, target, executor, address, live=_cell_logger(), envs=env, workers=workers
         )
     rep = write_study_report(s, target)
     failed = [k for k, c in cells.items() if k in chosen and c.get("status") != "done"]

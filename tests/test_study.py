@@ -213,9 +213,11 @@ def test_env_filter_runs_part_of_a_study_and_keeps_the_rest(cli, tmp_path):
     cell = state["hopper-random__dt__seed0"]
     assert cell["train_s"] > 0 and cell["sweep_s"] > 0
     assert "1/1 cells done (1/2 in the study)" in r.err
+    assert " done hopper-random__dt__seed0: trained from scratch (train " in r.err  # the log line
 
     r = cli("study", two, "--out", out, "--env", "walker2d")
     assert r.code == 0, r.err
+    assert "done walker2d-random__dt__seed0" in r.err and "done hopper" not in r.err
     state = json.loads((out / "study.json").read_text())["cells"]
     assert [c["status"] for c in state.values()] == ["done", "done"]
     assert state["hopper-random__dt__seed0"]["resumed"] == "trained from scratch"  # untouched
