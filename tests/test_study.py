@@ -240,3 +240,30 @@ def test_cells_run_seed_major():
     assert {(c.level, c.model, c.context) for c in hop[:12]} == {
         (c.level, c.model, c.context) for c in hop if c.seed == 0
     }
+
+
+def test_a_second_study_on_the_same_directory_is_refused(cli, tmp_path):
+    """While one process holds the study directory, another run exits 2 and writes nothing."""
+    out = tmp_path / "out"
+    out.mkdir()
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time; from pathlib import Path; from dtbench.study.runner import _lock; "
+            "l = _lock(Path(sys.argv[1])); print('locked', flush=True); time.sleep(60)",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        r = cli("study", tiny(tmp_path), "--out", out)
+        assert r.code == 2 and "in use by another study (pid" in r.err
+        assert not (out / "study.json").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    r = cli("study", tiny(tmp_path), "--out", out)  # the dead holder's lock is gone
+    assert r.code == 0, r.err

@@ -278,6 +278,31 @@ def ray_executor(
             ray.shutdown()
 
 
+LOCK = ".study.lock"
+
+
+def _lock(out: Path):
+    """An exclusive lock on the study directory: two studies writing the same cells and
+    study.json would corrupt both. The OS drops it when the process dies, even by SIGKILL."""
+    import fcntl
+
+    f = open(out / LOCK, "a+")  # noqa: SIM115 (held open for the whole study)
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        who = f.read().strip() or "another process"
+        f.close()
+        raise UserError(
+            f"{out} is in use by another study ({who}); wait for it or stop it"
+        ) from None
+    f.seek(0)
+    f.truncate()
+    f.write(f"pid {os.getpid()}, started {utc_now()}")
+    f.flush()
+    return f
+
+
 def select_cells(study: Study, envs: list[str] | None) -> list[Cell]:
     """The cells to run now, seed-major: every configuration's first seed before any second
     one, so that a study stopped part-way has the whole grid at fewer seeds. `envs` limits
@@ -313,6 +338,14 @@ def run_study(
     if workers is not None and workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
     (out / "runs").mkdir(parents=True, exist_ok=True)
+    lock = _lock(out)  # another study on this directory is refused
+    try:
+        return _run_locked(study, out, chosen, executor, address, live, workers)
+    finally:
+        lock.close()
+
+
+def _run_locked(study, out, chosen, executor, address, live, workers) -> dict[str, dict]:
     if Path(study.source).resolve() != (out / "study.toml").resolve():
         shutil.copyfile(study.source, out / "study.toml")
     state = StateFile(out, study, now={c.name for c in chosen})
