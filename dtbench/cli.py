@@ -459,11 +459,14 @@ def study(
     workers: int = typer.Option(
         None, help="cells at once (local executor) [default: cores / threads_per_cell]"
     ),
+    status: bool = typer.Option(
+        False, "--status", help="show the study directory's state and exit (runs nothing)"
+    ),
 ) -> None:
     """Run a grid end to end: datasets, training, sweeps, report; resumable."""
     from rich.live import Live
 
-    from dtbench.study.runner import run_study, select_cells, write_study_report
+    from dtbench.study.runner import run_study, select_cells, study_status, write_study_report
     from dtbench.study.spec import load_study, shipped_studies
 
     if list_:
@@ -480,6 +483,27 @@ def study(
     s = load_study(name)
     chosen = {c.name for c in select_cells(s, env)}
     target = out_dir or Path("studies") / s.name
+    if status:
+        st = study_status(target)
+        out.print(_cells_table(st["cells"]))
+        counts = ", ".join(f"{v} {k}" for k, v in sorted(st["counts"].items()))
+        lines = [f"{st['name']} in {target}: {counts}"]
+        lines += [
+            f"dataset {key}: {d['transitions']:,} transitions, collected in {d['collect_s']:.0f} s"
+            for key, d in st["datasets"].items()
+        ]
+        lines.append(
+            f"done cells: training {st['train_s'] / 3600:.2f} h, sweeps "
+            f"{st['sweep_s'] / 60:.1f} min (summed over cells)"
+        )
+        lines.append(
+            f"running now: {st['running']}"
+            if st["running"]
+            else "no study process runs here now; the same command without --status resumes it"
+        )
+        for line in lines:
+            out.print(line, soft_wrap=True)
+        return
     part = f" ({len(chosen)} of them now)" if len(chosen) < len(s.cells) else ""
     err.print(f"study {s.name}: {len(s.cells)} cells{part}, {len(s.datasets)} datasets -> {target}")
     if err.is_terminal:

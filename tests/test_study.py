@@ -267,3 +267,16 @@ def test_a_second_study_on_the_same_directory_is_refused(cli, tmp_path):
         holder.wait()
     r = cli("study", tiny(tmp_path), "--out", out)  # the dead holder's lock is gone
     assert r.code == 0, r.err
+
+
+def test_status_reports_a_study_without_running_it(cli, tmp_path):
+    out = tmp_path / "out"
+    r = cli("study", tiny(tmp_path), "--out", out, "--status")
+    assert r.code == 2 and "no study in" in r.err
+    assert cli("study", tiny(tmp_path), "--out", out).code == 0
+    before = (out / "study.json").read_text()
+    r = cli("study", tiny(tmp_path), "--out", out, "--status")
+    assert r.code == 0, r.err
+    assert "2 done" in r.out and "hopper-random: 2,000 transitions" in r.out
+    assert "no study process runs here now" in r.out
+    assert (out / "study.json").read_text() == before  # read-only

@@ -303,6 +303,50 @@ def _lock(out: Path):
     return f
 
 
+def lock_holder(out: Path) -> str | None:
+    """Who holds the study directory's lock ("pid N, started T"), or None when no study runs."""
+    import fcntl
+
+    path = out / LOCK
+    if not path.is_file():
+        return None
+    with open(path) as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return f.read().strip() or "another process"
+    return None
+
+
+def study_status(out: Path) -> dict[str, Any]:
+    """A study directory's state as study.json has it, with totals and whether a study
+    process runs there now (a dead run's running/queued cells will resume when started)."""
+    path = out / STATE
+    if not path.is_file():
+        raise UserError(f"no study in {out} (it has no {STATE})")
+    doc = json.loads(path.read_text())
+    cells = doc.get("cells", {})
+    for name, c in cells.items():  # a cell the pool is on shows as queued: read its run
+        metrics = out / "runs" / name / "metrics.csv"
+        if c.get("status") != "done" and metrics.is_file():
+            lines = metrics.read_text().strip().splitlines()
+            if len(lines) > 1:
+                c["resumed"] = f"trained to step {lines[-1].split(',')[0]}"
+    counts: dict[str, int] = {}
+    for c in cells.values():
+        counts[c.get("status", "pending")] = counts.get(c.get("status", "pending"), 0) + 1
+    done = [c for c in cells.values() if c.get("status") == "done"]
+    return {
+        "name": doc.get("name"),
+        "running": lock_holder(out),
+        "counts": counts,
+        "cells": cells,
+        "datasets": doc.get("datasets", {}),
+        "train_s": sum(c.get("train_s", 0.0) for c in done),
+        "sweep_s": sum(c.get("sweep_s", 0.0) for c in done),
+    }
+
+
 def select_cells(study: Study, envs: list[str] | None) -> list[Cell]:
     """The cells to run now, seed-major: every configuration's first seed before any second
     one, so that a study stopped part-way has the whole grid at fewer seeds. `envs` limits
