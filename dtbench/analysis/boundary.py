@@ -29,6 +29,8 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from dtbench.analysis.stats import seed_stats
+
 SHAPES = ("flat", "linear", "hinge", "step")
 N_PARAMS = {"flat": 1, "linear": 2, "hinge": 3, "step": 3}
 R2_ERRATIC = 0.6
@@ -227,9 +229,7 @@ def analyze_curve(
             sm = [sub["y"][sub["x"] == v].mean() for v in sx]
             per_seed.append(float(np.polyfit(sx, sm, 1)[0]))
     if len(per_seed) > 1:
-        half = stats.t.ppf(0.975, len(per_seed) - 1) * np.std(per_seed, ddof=1)
-        half /= np.sqrt(len(per_seed))
-        s_lo, s_hi = float(np.mean(per_seed) - half), float(np.mean(per_seed) + half)
+        _, _, s_lo, s_hi = seed_stats(np.array(per_seed))
     # a constant curve has no rank order: report no correlation rather than NaN
     varies = len(xs) > 2 and np.ptp(means) > 0
     rho = float(stats.spearmanr(xs, means).statistic) if varies else 0.0

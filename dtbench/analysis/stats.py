@@ -1,4 +1,4 @@
-"""Confidence intervals used by sweeps and reports."""
+"""Confidence intervals used by sweeps, boundaries and reports."""
 
 from __future__ import annotations
 
@@ -31,3 +31,16 @@ def bootstrap_ci(
         vectorized=True,
     )
     return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def seed_stats(values: np.ndarray) -> tuple[float, float, float, float]:
+    """Mean, std (ddof 1) and a 95% t-interval across seeds (NaN spread for one seed)."""
+    from scipy import stats
+
+    v = np.asarray(values, float)
+    m = float(v.mean())
+    if len(v) < 2:
+        return m, float("nan"), float("nan"), float("nan")
+    sd = float(v.std(ddof=1))
+    half = float(stats.t.ppf(0.975, len(v) - 1) * sd / np.sqrt(len(v)))
+    return m, sd, m - half, m + half

@@ -9,6 +9,7 @@ import pandas as pd
 from scipy import stats
 
 from dtbench.analysis.boundary import Boundary, analyze_curve
+from dtbench.analysis.stats import seed_stats
 from dtbench.envs import get_env
 from dtbench.report.collect import Inputs, Item
 
@@ -94,17 +95,6 @@ def build_curves(inputs: Inputs) -> list[Curve]:
                 keep.append(it)
         curves.append(Curve(sorted(keep, key=lambda i: i.p["train_seed"])))
     return sorted(curves, key=lambda c: (c.dataset, c.p["model"], c.p["context"], c.label))
-
-
-def seed_stats(values: np.ndarray) -> tuple[float, float, float, float]:
-    """Mean, std (ddof 1) and a 95% t-interval across seeds (NaN spread for one seed)."""
-    v = np.asarray(values, float)
-    m = float(v.mean())
-    if len(v) < 2:
-        return m, float("nan"), float("nan"), float("nan")
-    sd = float(v.std(ddof=1))
-    half = float(stats.t.ppf(0.975, len(v) - 1) * sd / np.sqrt(len(v)))
-    return m, sd, m - half, m + half
 
 
 def scores_table(curves: list[Curve]) -> pd.DataFrame:
@@ -226,14 +216,10 @@ def comparison_table(curves: list[Curve], cost: pd.DataFrame) -> pd.DataFrame:
                 xa, xb = a.score_per_seed(), b.score_per_seed()
                 diff = float(xa.mean() - xb.mean())
                 lo = hi = p = float("nan")
-                if len(xa) > 1 and len(xb) > 1:
-                    va, vb = xa.var(ddof=1) / len(xa), xb.var(ddof=1) / len(xb)
-                    se = float(np.sqrt(va + vb))
-                    if se > 0:
-                        dof = (va + vb) ** 2 / (va**2 / (len(xa) - 1) + vb**2 / (len(xb) - 1))
-                        half = float(stats.t.ppf(0.975, dof) * se)
-                        lo, hi = diff - half, diff + half
-                        p = float(2 * stats.t.sf(abs(diff) / se, dof))
+                if len(xa) > 1 and len(xb) > 1 and (xa.var() + xb.var()) > 0:
+                    welch = stats.ttest_ind(xa, xb, equal_var=False)
+                    ci = welch.confidence_interval(0.95)
+                    lo, hi, p = float(ci.low), float(ci.high), float(welch.pvalue)
                 sa, sb = sps.get((ds, a.label)), sps.get((ds, b.label))
                 rows.append(
                     {
