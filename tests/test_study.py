@@ -95,6 +95,9 @@ def test_study_runs_resumes_and_reports(cli, tmp_path):
     assert r.code == 0
     state = json.loads((out / "study.json").read_text())["cells"]
     assert all(c["resumed"] == "nothing to do" for c in state.values())
+    for name, c in state.items():  # the training time of the earlier session, not ~0 s
+        run = json.loads((out / "runs" / name / "run.json").read_text())
+        assert c["train_s"] == pytest.approx(run["training_s"], abs=0.1) and c["train_s"] > 0
     for k, v in sweeps(out).items():
         pd.testing.assert_frame_equal(v, first[k])
 

@@ -1,5 +1,6 @@
 import csv
 import json
+import time
 
 import numpy as np
 import pytest
@@ -8,7 +9,7 @@ from safetensors.torch import load_file
 
 from dtbench.data.format import Trajectories, save
 from dtbench.train.config import TrainConfig, parse_overrides, resolve_config
-from dtbench.train.rundir import load_policy, read_run
+from dtbench.train.rundir import load_policy, read_metrics, read_run, training_seconds
 from dtbench.train.trainer import resume_run, start_run
 
 
@@ -58,6 +59,41 @@ def test_interrupted_and_resumed_run_ends_with_identical_weights(tmp_path, hoppe
         for r in csv.DictReader((tmp_path / "b" / "metrics.csv").read_text().splitlines())
     ]
     assert steps == [5, 10, 15, 20]
+
+
+def test_resumed_run_counts_training_time_over_all_sessions(tmp_path, hopper_random):
+    cfg = tiny_config()
+    crash = crash_at(13)
+
+    def slow_then_crash(step):  # 20 ms a step, so that each row spans ~0.1 s
+        time.sleep(0.02)
+        crash(step)
+
+    tr, _ = start_run(hopper_random, cfg, tmp_path / "b")
+    with pytest.raises(KeyboardInterrupt):
+        tr.train(on_step=slow_then_crash)
+    before = read_metrics(tmp_path / "b")
+    tr, _ = resume_run(tmp_path / "b")
+    tr.finish(tr.train(on_step=lambda step: time.sleep(0.02)))
+    rows = read_metrics(tmp_path / "b")
+    kept = training_seconds([r for r in before if r["step"] <= 10])
+    assert tr.elapsed_before == pytest.approx(kept) and kept > 0.15
+    elapsed = [r["elapsed_s"] for r in rows]
+    assert [r["step"] for r in rows] == [5, 10, 15, 20]
+    assert elapsed[2] > elapsed[1] + 0.05  # counts on from the first session, no restart
+    total = training_seconds(rows)
+    assert total == pytest.approx(elapsed[-1], abs=0.02) and total > 0.35
+    assert read_run(tmp_path / "b")["training_s"] == pytest.approx(total, abs=0.1)
+
+
+def test_training_seconds_sums_the_logged_intervals():
+    rows = [
+        {"step": 100, "steps_per_s": 5.0},
+        {"step": 200, "steps_per_s": 10.0},
+        {"step": 300, "steps_per_s": 4.0},  # a resumed session whose elapsed_s restarted
+    ]
+    assert training_seconds(rows) == pytest.approx(20 + 10 + 25)
+    assert training_seconds([]) == 0.0
 
 
 def test_seeded_runs_are_deterministic(tmp_path, hopper_random):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,6 +11,7 @@ import pandas as pd
 
 from dtbench.errors import UserError
 from dtbench.evaluate.sweep import Sweep, read_sweep
+from dtbench.train.rundir import read_metrics
 
 VARIANT_KEYS = ("model", "context", "timestep_embedding", "residual")
 
@@ -45,12 +45,8 @@ class Inputs:
 
 
 def _read_metrics(run: Path) -> pd.DataFrame | None:
-    path = run / "metrics.csv"
-    if not path.is_file():
-        return None
-    with open(path) as f:
-        rows = list(csv.DictReader(f))
-    return pd.DataFrame(rows).astype(float) if rows else None
+    rows = read_metrics(run)
+    return pd.DataFrame(rows) if rows else None
 
 
 def _run_of(sweep: Sweep, hint: Path | None) -> tuple[dict | None, pd.DataFrame | None]:

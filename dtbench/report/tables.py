@@ -12,6 +12,7 @@ from dtbench.analysis.boundary import Boundary, analyze_curve
 from dtbench.analysis.stats import seed_stats
 from dtbench.envs import get_env
 from dtbench.report.collect import Inputs, Item
+from dtbench.train.rundir import training_seconds
 
 
 @dataclass
@@ -151,7 +152,7 @@ def cost_table(curves: list[Curve]) -> pd.DataFrame:
         for it in c.items:
             if it.metrics is not None and len(it.metrics):
                 sps.append(float(it.metrics["steps_per_s"].median()))
-                wall.append(float(it.metrics["elapsed_s"].iloc[-1]))
+                wall.append(training_seconds(it.metrics.to_dict("records")))
             if it.run_meta is not None:
                 params.append(it.run_meta.get("parameters"))
         eval_sps = [it.p.get("env_steps_per_s") for it in c.items if it.p.get("env_steps_per_s")]

@@ -98,6 +98,14 @@ def cell_job(study: Study, cell: Cell, dataset: Path, run: Path) -> dict[str, An
     }
 
 
+def _train_s(run: Path) -> float:
+    """Training seconds of a run over all its sessions (not this session's wall time, which
+    is near 0 for a run trained before and short for one resumed near its end)."""
+    from dtbench.train.rundir import read_metrics, training_seconds
+
+    return round(training_seconds(read_metrics(run)), 1)
+
+
 def run_cell(job: dict[str, Any]) -> dict[str, Any]:
     """Train (or resume) and sweep one cell. Never raises: failures come back as data."""
     import torch
@@ -123,6 +131,7 @@ def run_cell(job: dict[str, Any]) -> dict[str, Any]:
                         "status": "done",
                         "resumed": "nothing to do",
                         "wall_s": time.perf_counter() - t0,
+                        "train_s": _train_s(run),
                     }
                 tr = None
             else:
@@ -145,7 +154,7 @@ def run_cell(job: dict[str, Any]) -> dict[str, Any]:
             "status": "done",
             "resumed": how,
             "wall_s": t2 - t0,
-            "train_s": round(t1 - t0, 1),
+            "train_s": _train_s(run),
             "sweep_s": round(t2 - t1, 1),
         }
     except UserError as e:
@@ -328,6 +337,8 @@ def study_status(out: Path) -> dict[str, Any]:
     cells = doc.get("cells", {})
     for name, c in cells.items():  # a cell the pool is on shows as queued: read its run
         metrics = out / "runs" / name / "metrics.csv"
+        if c.get("status") == "done" and metrics.is_file():  # study.json before 2026-12-13
+            c["train_s"] = _train_s(out / "runs" / name)  # held one session's time
         if c.get("status") != "done" and metrics.is_file():
             lines = metrics.read_text().strip().splitlines()
             if len(lines) > 1:

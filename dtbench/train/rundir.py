@@ -2,13 +2,15 @@
 
 RUN/run.json           resolved config, dataset path and fingerprint, state mean/std,
                        RTG scale, package versions, status, final figures
-RUN/metrics.csv        step, loss, lr, steps_per_s, elapsed_s
+RUN/metrics.csv        step, loss, lr, steps_per_s, elapsed_s (training seconds so far,
+                       summed over the sessions of a resumed run)
 RUN/checkpoint.pt      latest resumable state (loads with torch.load(weights_only=True))
 RUN/model.safetensors  final weights
 """
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
 import os
@@ -62,6 +64,27 @@ def read_run(run: Path) -> dict[str, Any]:
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
         raise UserError(f"{run / RUN_JSON} is damaged: {e}") from None
     return meta
+
+
+def read_metrics(run: Path) -> list[dict[str, float]]:
+    """metrics.csv's rows as numbers ([] when the run has logged nothing yet)."""
+    path = Path(run) / METRICS
+    if not path.is_file():
+        return []
+    with open(path) as f:
+        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def training_seconds(rows: list[dict[str, float]]) -> float:
+    """Wall seconds spent on the logged steps: the sum over rows of steps / (steps/s).
+    Right for a run resumed any number of times (steps redone after a stop count once) and
+    for runs whose elapsed_s restarted at each resume (dtbench before 2026-12-13)."""
+    total, prev = 0.0, 0.0
+    for r in rows:
+        if r["steps_per_s"] > 0:
+            total += (r["step"] - prev) / r["steps_per_s"]
+        prev = r["step"]
+    return total
 
 
 @dataclass

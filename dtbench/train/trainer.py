@@ -27,8 +27,10 @@ from dtbench.train.rundir import (
     RUN_JSON,
     WEIGHTS,
     file_fingerprint,
+    read_metrics,
     read_run,
     save_torch,
+    training_seconds,
     write_json,
 )
 
@@ -107,6 +109,7 @@ class TrainingRun:
             self.optimizer, warmup_lambda(cfg.warmup_steps)
         )
         self.step = 0
+        self.elapsed_before = 0.0  # training seconds of the steps before a resume
 
     # -- checkpoints --------------------------------------------------------------------
     def save_checkpoint(self) -> None:
@@ -141,6 +144,9 @@ class TrainingRun:
             return
         with open(path) as f:
             rows = [r for r in csv.DictReader(f) if int(r["step"]) <= self.step]
+        self.elapsed_before = training_seconds(
+            [{k: float(r[k]) for k in ("step", "steps_per_s")} for r in rows]
+        )
         with open(path, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
             w.writeheader()
@@ -188,7 +194,7 @@ class TrainingRun:
                             "loss": f"{loss_sum / n_loss:.6f}",
                             "lr": f"{self.scheduler.get_last_lr()[0]:.6g}",
                             "steps_per_s": f"{sps:.3f}",
-                            "elapsed_s": f"{now - t_start:.2f}",
+                            "elapsed_s": f"{self.elapsed_before + now - t_start:.2f}",
                         }
                     )
                     mf.flush()
@@ -260,6 +266,7 @@ class TrainingRun:
             finished_at=utc_now(),
             steps_done=self.step,
             last_session=result,
+            training_s=round(training_seconds(read_metrics(self.run)), 1),
             final_loss=_last_loss(self.run / METRICS),
         )
         write_json(self.run / RUN_JSON, self.meta)
