@@ -231,8 +231,10 @@ def test_html_renders_in_headless_chromium(tmp_path):
     assert shot.is_file() and shot.stat().st_size > 50_000  # a page with tables and figures
 
 
-def test_seed_study_claims_script_reads_the_report(tmp_path):
-    """docs/results/seed-study-cpu/claims.py on curves whose verdicts are known."""
+@pytest.mark.parametrize("seeds", [3, 1])
+def test_seed_study_claims_script_reads_the_report(tmp_path, seeds):
+    """docs/results/seed-study-cpu/claims.py on curves whose verdicts are known. With one
+    seed, a claim decided by an interval across seeds is inconclusive, never a verdict."""
     import importlib.util
     from pathlib import Path
 
@@ -252,7 +254,7 @@ def test_seed_study_claims_script_reads_the_report(tmp_path):
         ("medium", "dt", 20): lambda t: 1500.0,
     }
     for (level, model, k), fn in curves.items():
-        for s in range(3):
+        for s in range(seeds):
             synthetic_sweep(
                 tmp_path / "in" / f"{level}-{model}{k}-{s}", model, s, fn, level=level, context=k
             )
@@ -263,11 +265,12 @@ def test_seed_study_claims_script_reads_the_report(tmp_path):
         for line in table.splitlines()
         if line.startswith("| ") and "**" in line
     }
+    one = "inconclusive (one seed)"
     assert verdicts == {
         "1.": "reproduces",
         "2.": "reproduces",
         "3.": "reproduces",
-        "4.": "reproduces",
-        "5.": "does not reproduce",
-        "6.": "reproduces",
+        "4.": "reproduces" if seeds > 1 else one,
+        "5.": "does not reproduce" if seeds > 1 else one,
+        "6.": "reproduces" if seeds > 1 else one,
     }, table

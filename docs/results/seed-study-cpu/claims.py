@@ -149,11 +149,24 @@ def _ddt_vs_dt(b, c, env):
             f"({fmt(100 * p.relative_diff, 0)}%), speed ×{fmt(p.train_speed_ratio)}"
         )
         worse = not pd.isna(p.diff_ci_high) and p.diff_ci_high < 0
-        faster = not pd.isna(p.train_speed_ratio) and p.train_speed_ratio > 1
-        verdicts.add("does not reproduce" if worse or not faster else "reproduces")
+        slower = not pd.isna(p.train_speed_ratio) and p.train_speed_ratio <= 1
+        if worse or slower:
+            verdicts.add("does not reproduce")
+        elif pd.isna(p.diff_ci_high):
+            verdicts.add("inconclusive (one seed)")
+        elif pd.isna(p.train_speed_ratio):
+            verdicts.add("inconclusive (no training metrics)")
+        else:
+            verdicts.add("reproduces")
     if not parts:
         return None
-    return "; ".join(parts), verdicts.pop() if len(verdicts) == 1 else "partly"
+    if len(verdicts) == 1:
+        return "; ".join(parts), verdicts.pop()
+    if {"reproduces", "does not reproduce"} <= verdicts:
+        return "; ".join(parts), "partly"
+    if "does not reproduce" in verdicts:
+        return "; ".join(parts), "does not reproduce"
+    return "; ".join(parts), sorted(v for v in verdicts if v != "reproduces")[0]
 
 
 def _dt_vs_bc(b, c, env):
