@@ -274,3 +274,46 @@ def test_seed_study_claims_script_reads_the_report(tmp_path, seeds):
         "5.": "does not reproduce" if seeds > 1 else one,
         "6.": "reproduces" if seeds > 1 else one,
     }, table
+
+
+def test_seed_study_modes_script_splits_episodes_between_the_two_behaviours(tmp_path):
+    """docs/results/seed-study-cpu/modes.py on a model that plays medium below a target of
+    1,800 and expert above it, in every episode, and one that mixes them half and half."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "docs" / "results" / "seed-study-cpu" / "modes.py"
+    spec = importlib.util.spec_from_file_location("modes", path)
+    modes = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(modes)
+
+    def switch(t):
+        return 3000.0 if t > 1800 else 1000.0
+
+    calls = iter(range(10**6))
+
+    def mixed(t):  # alternate episodes: expert, medium, expert, ...
+        return 3000.0 if next(calls) % 2 == 0 else 1000.0
+
+    for s in range(2):
+        synthetic_sweep(tmp_path / "in" / f"switch-{s}", "dt", s, switch)
+        synthetic_sweep(tmp_path / "in" / f"mixed-{s}", "ddt", s, mixed)
+    synthetic_sweep(tmp_path / "in" / "other", "bc", 0, switch, level="medium")  # not counted
+    df = modes.modes([tmp_path / "in"])
+    assert set(df.model) == {"dt K=20", "ddt K=20"}
+    assert df.split.iloc[0] == pytest.approx(modes.split_point("hopper"))
+    assert 30 < df.split.iloc[0] < 90
+    dt = df[df.model == "dt K=20"].set_index("target")
+    low, high = dt[dt.index < 50], dt[dt.index > 60]
+    assert (low.expert_share == 0).all() and (high.expert_share == 1).all()
+    assert (dt.seeds == 2).all() and (dt.episodes == 10).all()
+    assert high.expert_side_mean.iloc[0] == pytest.approx(HOPPER.normalize(3000.0), abs=3)
+    ddt = df[df.model == "ddt K=20"]
+    assert ddt.expert_share.mean() == pytest.approx(0.5)  # 5 episodes a target: 3:2 or 2:3
+    assert ddt.expert_share.between(0.4, 0.6).all()
+    table = modes.markdown(df)
+    assert (
+        "| 60% (9" in table
+        and "| 0% (– / 3" in table
+        and f"split at {df.split.iloc[0]:.1f}" in table
+    )

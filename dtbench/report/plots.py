@@ -14,6 +14,10 @@ from dtbench.analysis.stats import bootstrap_ci  # noqa: E402
 from dtbench.report.tables import Curve  # noqa: E402
 
 
+def _seeds(n: int) -> str:
+    return f"{n} seed" if n == 1 else f"{n} seeds"
+
+
 def _save(fig, out: Path, name: str) -> list[Path]:
     paths = []
     for ext in ("png", "svg"):
@@ -64,7 +68,7 @@ def response_figure(curves: list[Curve], boundaries: dict, out: Path) -> list[Pa
             col = colors[k % len(colors)]
             x = env.normalize(c.targets)
             mean, lo, hi = _band(c)
-            ax.plot(x, mean, "-o", ms=3.5, color=col, label=f"{c.label} ({len(c.items)} seeds)")
+            ax.plot(x, mean, "-o", ms=3.5, color=col, label=f"{c.label} ({_seeds(len(c.items))})")
             ax.fill_between(x, lo, hi, color=col, alpha=0.18, lw=0)
             b = boundaries.get((c.dataset, c.label))
             if b is not None and b.g_star is not None:
