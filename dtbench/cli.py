@@ -406,14 +406,22 @@ def _cells_table(cells: dict[str, dict]):
 
     colors = {"done": "green", "failed": "red", "running": "yellow", "queued": "cyan"}
     table = Table(title="study cells")
-    for col in ("cell", "state", "detail"):
-        table.add_column(col)
+    # the names say what a cell is: never cut them; the detail column wraps instead
+    table.add_column("cell", no_wrap=True, min_width=max(map(len, cells), default=4))
+    table.add_column("state", no_wrap=True)
+    table.add_column("train s", justify="right", no_wrap=True)
+    table.add_column("sweep s", justify="right", no_wrap=True)
+    table.add_column("detail")
     for name, c in cells.items():
         st = c.get("status", "pending")
-        detail = c.get("error") or c.get("resumed") or ""
-        if c.get("wall_s") and st == "done":
-            detail = f"{detail} ({c['wall_s']:.0f} s)"
-        table.add_row(name, f"[{colors.get(st, 'white')}]{st}[/]", detail)
+        done = st == "done"
+        table.add_row(
+            name,
+            f"[{colors.get(st, 'white')}]{st}[/]",
+            f"{c['train_s']:,.0f}" if done and "train_s" in c else "",
+            f"{c['sweep_s']:,.0f}" if done and "sweep_s" in c else "",
+            c.get("error", "") if st == "failed" else ("" if done else c.get("resumed", "")),
+        )
     return table
 
 

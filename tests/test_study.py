@@ -282,4 +282,8 @@ def test_status_reports_a_study_without_running_it(cli, tmp_path):
     assert r.code == 0, r.err
     assert "2 done" in r.out and "hopper-random: 2,000 transitions" in r.out
     assert "no study process runs here now" in r.out
+    state = json.loads(before)["cells"]
+    for name, c in state.items():  # whole names, each with its training seconds
+        line = next(ln for ln in r.out.splitlines() if name in ln)
+        assert f"{c['train_s']:,.0f}" in line and "done" in line
     assert (out / "study.json").read_text() == before  # read-only
