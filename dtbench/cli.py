@@ -493,7 +493,8 @@ def study(
     target = out_dir or Path("studies") / s.name
     if status:
         st = study_status(target)
-        out.print(_cells_table(st["cells"]))
+        # a file or pipe gets the table at its natural width, not cut to 80 columns
+        (out if out.is_terminal else Console(width=240)).print(_cells_table(st["cells"]))
         counts = ", ".join(f"{v} {k}" for k, v in sorted(st["counts"].items()))
         lines = [f"{st['name']} in {target}: {counts}"]
         lines += [

@@ -317,3 +317,46 @@ def test_seed_study_modes_script_splits_episodes_between_the_two_behaviours(tmp_
         and "| 0% (– / 3" in table
         and f"split at {df.split.iloc[0]:.1f}" in table
     )
+
+
+def _results_script(name: str):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "docs" / "results" / "seed-study-cpu" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_seed_study_rtg_response_probe_moves_with_the_return_only_where_the_model_reads_it(
+    smoke_runs, tmp_path
+):
+    """docs/results/seed-study-cpu/rtg_response.py: BC's actions never move with the
+    target, DT's and DDT's do; a DDT whose adaLN weight on the return is made large
+    moves further at every target and pushes more actions to the tanh bound."""
+    from safetensors.torch import load_file, save_file
+
+    probe = _results_script("rtg_response")
+    targets = (0, 40, 80, 120)
+    got = {m: probe.response(smoke_runs[m], targets, windows=64) for m in ("dt", "ddt", "bc")}
+    assert (got["bc"].delta_a == 0).all() and got["bc"].gamma_dev.isna().all()
+    for m in ("dt", "ddt"):
+        assert got[m].delta_a.iloc[0] == 0 and (got[m].delta_a.iloc[1:] > 0).all()
+    assert got["ddt"].gamma_dev.notna().all()
+
+    loud = tmp_path / "ddt-loud"
+    shutil.copytree(smoke_runs["ddt"], loud)
+    w = load_file(loud / "model.safetensors")
+    w["norm.to_scale_shift.weight"] = w["norm.to_scale_shift.weight"] * 50 + 100.0
+    save_file(w, loud / "model.safetensors")
+    big = probe.response(loud, targets, windows=64)
+    assert big.delta_a.is_monotonic_increasing
+    assert (big.delta_a.iloc[1:].to_numpy() > got["ddt"].delta_a.iloc[1:].to_numpy()).all()
+    assert big.saturated.iloc[-1] > big.saturated.iloc[0]
+    assert big.gamma_dev.iloc[-1] > got["ddt"].gamma_dev.iloc[-1]
+
+    table = probe.markdown(pd.concat(got.values()), "hopper-random", best=12.3)
+    assert "| 120 | Δa" in table and "\\|γ−1\\|" in table and "best episode is 12.3" in table
+    assert probe.runs_on(smoke_runs["dt"].parent, "hopper-random") == sorted(smoke_runs.values())

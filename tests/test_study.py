@@ -287,3 +287,54 @@ def test_status_reports_a_study_without_running_it(cli, tmp_path):
         line = next(ln for ln in r.out.splitlines() if name in ln)
         assert f"{c['train_s']:,.0f}" in line and "done" in line
     assert (out / "study.json").read_text() == before  # read-only
+
+
+def test_done_cells_are_recorded_at_once_started_ones_go_first_and_running_shows(tmp_path):
+    """A re-run study marks finished cells done before any worker starts (they are not
+    queued behind the others), runs the cells a stopped study had begun first, and reports
+    each cell as running while a worker is on it."""
+    import shutil
+
+    from dtbench.study.runner import cell_job, order_jobs, select_cells
+
+    text = tiny(tmp_path).read_text().replace("seeds = [0]", "seeds = [0, 1]")
+    (tmp_path / "four.toml").write_text(text)
+    study = load_study(str(tmp_path / "four.toml"))
+    out = tmp_path / "out"
+    run_study(study, out, workers=1)
+    names = [c.name for c in select_cells(study, None)]
+    assert names == [
+        "hopper-random__dt__seed0",
+        "hopper-random__ddt__seed0",
+        "hopper-random__dt__seed1",
+        "hopper-random__ddt__seed1",
+    ]
+    shutil.rmtree(out / "runs" / names[0])  # never started
+    shutil.rmtree(out / "runs" / names[3] / "sweep")  # trained, not swept: begun
+
+    events = []
+    jobs = [
+        cell_job(study, c, out / "datasets" / "hopper-random.hdf5", out / "runs" / c.name)
+        for c in select_cells(study, None)
+    ]
+    todo = order_jobs(jobs, lambda name, info: events.append((name, info["status"])))
+    assert [j["cell"] for j in todo] == [names[3], names[0]]
+    assert events == [(names[1], "done"), (names[2], "done")]
+
+    seen: dict[str, list[str]] = {}
+
+    def live(cells):
+        for name, c in cells.items():
+            states = seen.setdefault(name, [])
+            if not states or states[-1] != c.get("status"):
+                states.append(c.get("status"))
+
+    cells = run_study(study, out, live=live, workers=2)
+    assert all(c["status"] == "done" for c in cells.values())
+    for name in (names[1], names[2]):  # done from the start, never queued
+        assert "queued" not in seen[name] and seen[name][-1] == "done"
+        assert cells[name]["resumed"] == "nothing to do"
+    for name in (names[0], names[3]):
+        assert seen[name][-3:] == ["queued", "running", "done"], seen[name]
+    assert cells[names[3]]["resumed"] == "trained before"
+    assert cells[names[0]]["resumed"] == "trained from scratch"

@@ -106,6 +106,26 @@ def _train_s(run: Path) -> float:
     return round(training_seconds(read_metrics(run)), 1)
 
 
+def finished_cell(job: dict[str, Any]) -> dict[str, Any] | None:
+    """The cell's "done" state when its run is trained (with the cell's config) and swept;
+    None when there is work left. Cheap: reads run.json only, no weights."""
+    from dtbench.train.config import TrainConfig
+    from dtbench.train.rundir import WEIGHTS, read_run
+
+    run = Path(job["run"])
+    if not ((run / "sweep" / "sweep.json").is_file() and (run / WEIGHTS).is_file()):
+        return None
+    try:
+        meta = read_run(run)
+    except UserError:
+        return None
+    if meta.get("status") != "finished" or TrainConfig.from_dict(meta["config"]) != (
+        TrainConfig.from_dict(job["config"])
+    ):
+        return None
+    return {"status": "done", "resumed": "nothing to do", "train_s": _train_s(run)}
+
+
 def run_cell(job: dict[str, Any]) -> dict[str, Any]:
     """Train (or resume) and sweep one cell. Never raises: failures come back as data."""
     import torch
@@ -120,19 +140,14 @@ def run_cell(job: dict[str, Any]) -> dict[str, Any]:
     try:
         torch.set_num_threads(job["threads"])
         cfg = TrainConfig.from_dict(job["config"])
-        sweep_done = (run / "sweep" / "sweep.json").is_file()
         if (run / "run.json").is_file():
             meta = read_run(run)
             if TrainConfig.from_dict(meta["config"]) != cfg:
                 raise UserError(f"{run} holds a run with another config than the study's cell")
             if meta.get("status") == "finished" and (run / WEIGHTS).is_file():
-                if sweep_done:
-                    return {
-                        "status": "done",
-                        "resumed": "nothing to do",
-                        "wall_s": time.perf_counter() - t0,
-                        "train_s": _train_s(run),
-                    }
+                done = finished_cell(job)
+                if done is not None:
+                    return {**done, "wall_s": time.perf_counter() - t0}
                 tr = None
             else:
                 tr, _ = resume_run(run, Path(job["dataset"]))
@@ -224,10 +239,12 @@ def local_executor(
 ) -> None:
     """Cells in parallel processes: `workers` at once, by default as many as the cores
     allow at `threads` each."""
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
     from multiprocessing import get_context
 
+    if not jobs:
+        return
     if workers is None:
         workers = (os.cpu_count() or 1) // threads
     workers = max(1, min(len(jobs), workers))
@@ -236,26 +253,61 @@ def local_executor(
             on_event(job["cell"], {"status": "running"})
             on_event(job["cell"], run_cell(job))
         return
+    ctx = get_context("spawn")
+    started = ctx.Queue()  # workers put a cell's name here when they begin it
     with ProcessPoolExecutor(
-        workers,
-        mp_context=get_context("spawn"),
-        initializer=_exit_with_parent,
-        initargs=(os.getpid(),),
+        workers, mp_context=ctx, initializer=_init_worker, initargs=(os.getpid(), started)
     ) as pool:
         futures = {}
         for job in jobs:
-            futures[pool.submit(run_cell, job)] = job["cell"]
+            futures[pool.submit(_announced, run_cell, job)] = job["cell"]
             on_event(job["cell"], {"status": "queued"})
-        for f in as_completed(futures):
-            try:
-                result = f.result()
-            except BrokenProcessPool:  # a worker died (killed, out of memory): the pool is gone
-                result = {
-                    "status": "failed",
-                    "error": "its worker process died before the "
-                    "cell finished; run the study again to retry it",
-                }
-            on_event(futures[f], result)
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            _drain(started, futures, on_event)
+            for f in finished:
+                try:
+                    result = f.result()
+                except BrokenProcessPool:  # a worker died (killed, out of memory): pool gone
+                    result = {
+                        "status": "failed",
+                        "error": "its worker process died before the "
+                        "cell finished; run the study again to retry it",
+                    }
+                on_event(futures[f], result)
+    started.close()
+
+
+_STARTED = None  # in a worker: the queue that tells the study process a cell has begun
+
+
+def _init_worker(parent: int, started) -> None:
+    global _STARTED
+    _STARTED = started
+    _exit_with_parent(parent)
+
+
+def _announced(fn: Callable, job: dict[str, Any]) -> dict[str, Any]:
+    """Runs in a worker: say the cell has begun, then run it (`fn` is run_cell, passed in
+    so that tests can replace it)."""
+    if _STARTED is not None:
+        _STARTED.put(job["cell"])
+    return fn(job)
+
+
+def _drain(started, futures: dict, on_event: Callable) -> None:
+    """Mark running the cells workers have begun (and not yet finished) since the last look."""
+    import queue
+
+    running = {name for f, name in futures.items() if not f.done()}
+    while True:
+        try:
+            name = started.get_nowait()
+        except queue.Empty:
+            return
+        if name in running:
+            on_event(name, {"status": "running"})
 
 
 def ray_executor(
@@ -417,6 +469,7 @@ def _run_locked(study, out, chosen, executor, address, live, workers) -> dict[st
             jobs.append(cell_job(study, c, datasets[c.dataset], out / "runs" / c.name))
         except UserError as e:  # a cell whose config is invalid fails alone
             on_event(c.name, {"status": "failed", "error": str(e)})
+    jobs = order_jobs(jobs, on_event)
 
     if live is not None:
         live(state.cells)
@@ -427,6 +480,22 @@ def _run_locked(study, out, chosen, executor, address, live, workers) -> dict[st
     else:
         raise UserError(f"unknown executor '{executor}': local or ray")
     return state.cells
+
+
+def order_jobs(jobs: list[dict], on_event: Callable) -> list[dict]:
+    """The jobs left to run. Cells already trained and swept are recorded done here, not
+    queued behind hours of other cells; cells a stopped study had started (their run folder
+    holds a checkpoint) go first, so that work begun is finished before new work starts.
+    Otherwise the seed-major order of `select_cells` stands."""
+    todo = []
+    for job in jobs:
+        done = finished_cell(job)
+        if done is not None:
+            on_event(job["cell"], done)
+        else:
+            todo.append(job)
+    started = [j for j in todo if (Path(j["run"]) / "run.json").is_file()]
+    return started + [j for j in todo if j not in started]
 
 
 def write_study_report(study: Study, out: Path) -> Path | None:
