@@ -135,6 +135,38 @@ def test_killed_study_workers_exit_with_their_parent(tmp_path):
     assert not [w for w in workers if Path(f"/proc/{w}").exists()]
 
 
+def test_sigterm_stops_a_study_at_once(tmp_path):
+    """`kill PID` (SIGTERM) on the study process: it exits within seconds, not when the
+    running cells end (and the queued ones after them), and its workers are gone. What a
+    stopped study resumes from is tested with SIGKILL below."""
+    import torch
+
+    study = tiny(tmp_path, steps=4000)
+    out = tmp_path / "out"
+    env = {**os.environ, "DTBENCH_HOME": str(tmp_path / "home")}
+    cmd = [sys.executable, "-m", "dtbench", "study", str(study), "--out", str(out)]
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(out.glob("runs/*/checkpoint.pt")):
+        time.sleep(0.05)
+    kids = Path(f"/proc/{p.pid}/task/{p.pid}/children").read_text().split()
+    workers = [int(c) for c in kids if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()]
+    assert len(workers) == 2
+    p.terminate()
+    try:
+        assert p.wait(timeout=30) == 128 + signal.SIGTERM
+    finally:
+        p.kill()  # when it did not stop: its workers follow it
+    deadline = time.time() + 15
+    while time.time() < deadline and any(Path(f"/proc/{w}").exists() for w in workers):
+        time.sleep(0.2)
+    assert not [w for w in workers if Path(f"/proc/{w}").exists()]
+    state = json.loads((out / "study.json").read_text())["cells"]
+    assert all(c["status"] != "done" for c in state.values())
+    ckpts = [torch.load(c, weights_only=False)["step"] for c in out.glob("runs/*/checkpoint.pt")]
+    assert ckpts and max(ckpts) < 4000  # stopped mid-training, not run to the end
+
+
 def test_killed_study_restarts_to_the_same_results(tmp_path):
     study = tiny(tmp_path, steps=400)
     ref = tmp_path / "ref"
@@ -334,6 +366,7 @@ def test_done_cells_are_recorded_at_once_started_ones_go_first_and_running_shows
     for name in (names[1], names[2]):  # done from the start, never queued
         assert "queued" not in seen[name] and seen[name][-1] == "done"
         assert cells[name]["resumed"] == "nothing to do"
+        assert cells[name]["sweep_s"] > 0 and cells[name]["train_s"] > 0  # from the run's files
     for name in (names[0], names[3]):
         assert seen[name][-3:] == ["queued", "running", "done"], seen[name]
     assert cells[names[3]]["resumed"] == "trained before"

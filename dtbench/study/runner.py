@@ -123,7 +123,13 @@ def finished_cell(job: dict[str, Any]) -> dict[str, Any] | None:
         TrainConfig.from_dict(job["config"])
     ):
         return None
-    return {"status": "done", "resumed": "nothing to do", "train_s": _train_s(run)}
+    done = {"status": "done", "resumed": "nothing to do", "train_s": _train_s(run)}
+    try:  # the sweep's own wall time: a study stopped before it recorded it still shows it
+        wall = json.loads((run / "sweep" / "sweep.json").read_text())["protocol"]["wall_s"]
+        done["sweep_s"] = round(float(wall), 1)
+    except (ValueError, KeyError, TypeError):
+        pass
+    return done
 
 
 def run_cell(job: dict[str, Any]) -> dict[str, Any]:
@@ -255,9 +261,10 @@ def local_executor(
         return
     ctx = get_context("spawn")
     started = ctx.Queue()  # workers put a cell's name here when they begin it
-    with ProcessPoolExecutor(
+    pool = ProcessPoolExecutor(
         workers, mp_context=ctx, initializer=_init_worker, initargs=(os.getpid(), started)
-    ) as pool:
+    )
+    try:
         futures = {}
         for job in jobs:
             futures[pool.submit(_announced, run_cell, job)] = job["cell"]
@@ -276,6 +283,15 @@ def local_executor(
                         "cell finished; run the study again to retry it",
                     }
                 on_event(futures[f], result)
+    except BaseException:
+        # SIGTERM (SystemExit) or Ctrl-C: stop now. Leaving the pool's `with` would wait for
+        # the running cells to finish, and run every queued one, before the study exits.
+        # The workers die like a killed study's: their cells resume from the last checkpoint.
+        for proc in list((pool._processes or {}).values()):  # the pool has no public way
+            proc.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
     started.close()
 
 
