@@ -359,4 +359,8 @@ def test_seed_study_rtg_response_probe_moves_with_the_return_only_where_the_mode
 
     table = probe.markdown(pd.concat(got.values()), "hopper-random", best=12.3)
     assert "| 120 | Δa" in table and "\\|γ−1\\|" in table and "best episode is 12.3" in table
-    assert probe.runs_on(smoke_runs["dt"].parent, "hopper-random") == sorted(smoke_runs.values())
+    (loud / "sweep").mkdir()  # only swept runs count, as in the report
+    (loud / "sweep" / "sweep.json").write_text("{}")
+    shutil.copytree(smoke_runs["dt"], tmp_path / "dt-unswept")
+    assert probe.runs_on(tmp_path, "hopper-random") == [loud]
+    assert probe.runs_on(tmp_path, "hopper-medium") == []

@@ -41,9 +41,11 @@ def dataset_name(meta: dict) -> str:
 
 
 def runs_on(root: Path, dataset: str) -> list[Path]:
-    """The run folders under `root` trained on `dataset` (e.g. hopper-medium-replay)."""
+    """The finished, swept run folders under `root` trained on `dataset` (e.g.
+    hopper-medium-replay): the runs the report and the claims use."""
     found = []
-    for run in sorted(p for p in Path(root).iterdir() if (p / "run.json").is_file()):
+    done = (p for p in Path(root).iterdir() if (p / "sweep" / "sweep.json").is_file())
+    for run in sorted(done):
         if dataset_name(read_run(run)) == dataset:
             found.append(run)
     return found
