@@ -436,6 +436,17 @@ def _cell_logger():
         nonlocal seen
         if seen is None:  # the state the study starts from: cells not run now keep theirs
             seen = {name: c.get("status", "pending") for name, c in cells.items()}
+        skipped = [
+            name
+            for name, c in cells.items()
+            if c.get("status") == "done"
+            and seen.get(name) != "done"
+            and c.get("resumed") == "nothing to do"
+        ]
+        if skipped:  # found trained and swept: one line, not one per cell
+            which = skipped[0] if len(skipped) == 1 else f"{len(skipped)} cells"
+            err.print(f"{utc_now()} done {which}: trained and swept before, nothing to do")
+            seen.update(dict.fromkeys(skipped, "done"))
         for name, c in cells.items():
             st = c.get("status", "pending")
             if st in ("done", "failed") and seen.get(name) != st:

@@ -93,6 +93,8 @@ def test_study_runs_resumes_and_reports(cli, tmp_path):
     first = sweeps(out)
     r = cli("study", tiny(tmp_path), "--out", out)  # again: nothing to redo
     assert r.code == 0
+    assert " done 2 cells: trained and swept before, nothing to do" in r.err  # one log line
+    assert r.err.count("+00:00 done ") == 1
     state = json.loads((out / "study.json").read_text())["cells"]
     assert all(c["resumed"] == "nothing to do" for c in state.values())
     for name, c in state.items():  # the training time of the earlier session, not ~0 s

@@ -485,10 +485,11 @@ def _run_locked(study, out, chosen, executor, address, live, workers) -> dict[st
             jobs.append(cell_job(study, c, datasets[c.dataset], out / "runs" / c.name))
         except UserError as e:  # a cell whose config is invalid fails alone
             on_event(c.name, {"status": "failed", "error": str(e)})
-    jobs = order_jobs(jobs, on_event)
-
     if live is not None:
-        live(state.cells)
+        live(state.cells)  # the state the study starts from
+    jobs = order_jobs(jobs, lambda name, info: state.update(name, **info))
+    if live is not None:
+        live(state.cells)  # the cells found done, at once
     if executor == "local":
         local_executor(jobs, study.threads_per_cell, on_event, workers)
     elif executor == "ray":
