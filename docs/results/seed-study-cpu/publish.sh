@@ -13,7 +13,7 @@ trap 'rm -rf "$tmp"' EXIT
 $py "$here/claims.py" "$here/report" > "$tmp/claims.md"
 $py "$here/modes.py" "$study/runs" > "$tmp/modes.md"
 # the action probe on every medium-replay dataset with runs (DDT's collapse, claim 5)
-replay=$(ls "$study/runs" | sed -n 's/__.*//p' | sort -u | grep -- '-medium-replay$')
+replay=$(cd "$study/runs" && ls -d */sweep | sed -n 's/__.*//p' | sort -u | grep -- '-medium-replay$')
 $py "$here/rtg_response.py" "$study/runs" $replay > "$tmp/rtg.md"
 $py - "$here/FINDINGS.md" "$tmp" <<'PY'
 import os, re, sys
