@@ -373,3 +373,17 @@ def test_done_cells_are_recorded_at_once_started_ones_go_first_and_running_shows
         assert seen[name][-3:] == ["queued", "running", "done"], seen[name]
     assert cells[names[3]]["resumed"] == "trained before"
     assert cells[names[0]]["resumed"] == "trained from scratch"
+
+
+def test_a_cell_whose_folder_holds_another_config_is_refused_not_overwritten(cli, tmp_path):
+    out = tmp_path / "out"
+    assert cli("study", tiny(tmp_path), "--out", out).code == 0
+    weights = {p: p.read_bytes() for p in out.glob("runs/*/model.safetensors")}
+    r = cli("study", tiny(tmp_path, steps=60, name="longer.toml"), "--out", out)
+    assert r.code == 1
+    state = json.loads((out / "study.json").read_text())["cells"]
+    assert all(
+        c["status"] == "failed" and "another config than the study's cell" in c["error"]
+        for c in state.values()
+    )
+    assert weights and all(p.read_bytes() == b for p, b in weights.items())  # untouched

@@ -146,15 +146,15 @@ def run_cell(job: dict[str, Any]) -> dict[str, Any]:
     try:
         torch.set_num_threads(job["threads"])
         cfg = TrainConfig.from_dict(job["config"])
+        done = finished_cell(job)
+        if done is not None:
+            return {**done, "wall_s": time.perf_counter() - t0}
         if (run / "run.json").is_file():
             meta = read_run(run)
             if TrainConfig.from_dict(meta["config"]) != cfg:
                 raise UserError(f"{run} holds a run with another config than the study's cell")
             if meta.get("status") == "finished" and (run / WEIGHTS).is_file():
-                done = finished_cell(job)
-                if done is not None:
-                    return {**done, "wall_s": time.perf_counter() - t0}
-                tr = None
+                tr = None  # trained: only the sweep is missing
             else:
                 tr, _ = resume_run(run, Path(job["dataset"]))
                 how = f"resumed at step {tr.step}"
@@ -501,9 +501,9 @@ def _run_locked(study, out, chosen, executor, address, live, workers) -> dict[st
 
 def order_jobs(jobs: list[dict], on_event: Callable) -> list[dict]:
     """The jobs left to run. Cells already trained and swept are recorded done here, not
-    queued behind hours of other cells; cells a stopped study had started (their run folder
-    holds a checkpoint) go first, so that work begun is finished before new work starts.
-    Otherwise the seed-major order of `select_cells` stands."""
+    queued behind hours of other cells; cells a stopped study had begun (their run folder
+    holds a run.json: training to resume or a sweep to redo) go first, so that work begun is
+    finished before new work starts. Otherwise the seed-major order of `select_cells` stands."""
     todo = []
     for job in jobs:
         done = finished_cell(job)
@@ -511,8 +511,7 @@ def order_jobs(jobs: list[dict], on_event: Callable) -> list[dict]:
             on_event(job["cell"], done)
         else:
             todo.append(job)
-    started = [j for j in todo if (Path(j["run"]) / "run.json").is_file()]
-    return started + [j for j in todo if j not in started]
+    return sorted(todo, key=lambda j: not (Path(j["run"]) / "run.json").is_file())  # stable
 
 
 def write_study_report(study: Study, out: Path) -> Path | None:
