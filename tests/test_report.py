@@ -235,13 +235,7 @@ def test_html_renders_in_headless_chromium(tmp_path):
 def test_seed_study_claims_script_reads_the_report(tmp_path, seeds):
     """docs/results/seed-study-cpu/claims.py on curves whose verdicts are known. With one
     seed, a claim decided by an interval across seeds is inconclusive, never a verdict."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).parents[1] / "docs" / "results" / "seed-study-cpu" / "claims.py"
-    spec = importlib.util.spec_from_file_location("claims", path)
-    claims = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(claims)
+    claims = _results_script("claims")
 
     # dataset best 3300 raw = 102 normalized; hinge plateau there for medium-replay
     curves = {
@@ -279,13 +273,7 @@ def test_seed_study_claims_script_reads_the_report(tmp_path, seeds):
 def test_seed_study_modes_script_splits_episodes_between_the_two_behaviours(tmp_path):
     """docs/results/seed-study-cpu/modes.py on a model that plays medium below a target of
     1,800 and expert above it, in every episode, and one that mixes them half and half."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).parents[1] / "docs" / "results" / "seed-study-cpu" / "modes.py"
-    spec = importlib.util.spec_from_file_location("modes", path)
-    modes = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(modes)
+    modes = _results_script("modes")
 
     def switch(t):
         return 3000.0 if t > 1800 else 1000.0

@@ -21,6 +21,7 @@ return. BC ignores the return: its Δa is 0 by construction (a check on the prob
 from __future__ import annotations
 
 import sys
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -51,12 +52,18 @@ def runs_on(root: Path, dataset: str) -> list[Path]:
     return found
 
 
+@lru_cache(maxsize=2)
+def _dataset(path: str):
+    """A dataset read once for all the runs (seeds, models) trained on it."""
+    return load(path)
+
+
 @torch.no_grad()
 def response(run: Path, targets=TARGETS, windows: int = 512, seed: int = 0) -> pd.DataFrame:
     """One row per target: Δa from the lowest target, saturated share, adaLN's |γ−1|, |β|."""
     p = load_policy(run)
     env = get_env(p.env_id)
-    t = load(p.meta["dataset"]["path"])
+    t = _dataset(str(p.meta["dataset"]["path"]))
     k = p.config.model.context
     sampler = SegmentSampler(t, k, p.rtg_scale, p.state_mean, p.state_std, seed=seed)
     b = sampler.sample(4 * windows)
