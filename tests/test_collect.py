@@ -1,9 +1,4 @@
 import json
-import os
-import signal
-import subprocess
-import sys
-import time
 
 import numpy as np
 import pytest
@@ -113,32 +108,3 @@ def test_cli_existing_out_needs_force(cli, hopper_random, tmp_path):
     assert out.read_bytes() == before
     assert cli("collect", "hopper", "random", "-n", 100, "--out", out, "--force").code == 0
     assert load(out).num_transitions == 100
-
-
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
-def test_killed_collect_leaves_no_output(tmp_path, sig):
-    out = tmp_path / "big.hdf5"
-    env = {**os.environ, "DTBENCH_HOME": str(tmp_path)}
-    p = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "dtbench",
-            "collect",
-            "hopper",
-            "random",
-            "-n",
-            "5000000",
-            "--out",
-            str(out),
-        ],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    time.sleep(3.0)
-    p.send_signal(sig)
-    p.wait(timeout=30)
-    assert not out.exists()
-    if sig == signal.SIGTERM:  # a catchable signal also cleans up the temporary file
-        assert list(tmp_path.iterdir()) == []

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from dtbench.behavior.learner import LearnerGroup, read_replay, train_group
+from dtbench.behavior.learner import LearnerGroup
 from dtbench.behavior.levels import build_dataset
-from dtbench.behavior.sac import SACRecipe
+from dtbench.behavior.recipe import SACRecipe
 from dtbench.behavior.shipped import select_policies
+from dtbench.behavior.train import read_replay, train_group
 from dtbench.data.format import Trajectories, load
 from dtbench.envs import get_env
 
@@ -172,9 +173,10 @@ def test_cli_trains_and_rejects_bad_input(cli, tmp_path):
         assert len(r.err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_sb3_learner_still_trains_and_resumes(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from dtbench.behavior.sac import train_behavior
+    from dtbench.behavior.sb3 import train_behavior
 
     work = tmp_path / "sb3"
     recipe = replace(TINY, net_arch=(256, 256), batch_size=256, total_steps=200)
@@ -195,6 +197,7 @@ def read_replay_any(work, n):
     return replay_transitions(work, n)
 
 
+@pytest.mark.slow
 def test_learner_bench_measures_every_variant(monkeypatch):
     from dtbench.bench import collect as bench
 

@@ -124,7 +124,7 @@ def test_learned_levels_without_policies_say_how_to_get_them(tmp_path, monkeypat
 
 
 def test_select_picks_expert_and_the_earliest_medium_in_band(tmp_path, monkeypatch):
-    import dtbench.behavior.sac as sac
+    import dtbench.behavior.recipe as sac
     from dtbench.behavior.shipped import select_policies
 
     work = fake_learner(tmp_path / "learner", 3000)

@@ -9,7 +9,7 @@ import pytest
 
 from dtbench.envs import get_env
 from dtbench.errors import UserError
-from dtbench.evaluate.sweep import Sweep, summarize, write_sweep
+from dtbench.evaluate.sweepdir import Sweep, summarize, write_sweep
 from dtbench.report import build, write_report
 
 HOPPER = get_env("hopper")
@@ -146,7 +146,7 @@ def test_report_cli_on_smoke_runs(cli, smoke_runs, tmp_path):
             "--episodes",
             2,
             "--targets",
-            "0:1.2:4",
+            "0:120:4",
             "--max-steps",
             30,
             "--out",

@@ -4,9 +4,9 @@ import torch
 from torch import nn
 
 from dtbench.errors import UserError
+from dtbench.evaluate.policy import TrainedPolicy, load_policy
 from dtbench.evaluate.rollout import run_serial, run_slots
 from dtbench.train.config import resolve_config
-from dtbench.train.rundir import TrainedPolicy, load_policy
 
 K, SCALE = 3, 10.0
 

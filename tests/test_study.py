@@ -28,7 +28,7 @@ preset = "smoke"
 steps = {steps}
 set = {{ checkpoint_every = 20, log_every = 20 }}
 [sweep]
-targets = "0:1.2:3"
+targets = "0:120:3"
 episodes = 2
 max_steps = 30
 [report]
@@ -82,6 +82,7 @@ def test_bad_study_files(tmp_path, text, message):
         load_study("no-such-study")
 
 
+@pytest.mark.slow
 def test_study_runs_resumes_and_reports(cli, tmp_path):
     out = tmp_path / "out"
     r = cli("study", tiny(tmp_path), "--out", out)
@@ -104,17 +105,35 @@ def test_study_runs_resumes_and_reports(cli, tmp_path):
         pd.testing.assert_frame_equal(v, first[k])
 
 
-def test_a_failing_cell_is_recorded_and_the_others_go_on(cli, tmp_path):
+def test_an_invalid_cell_config_fails_the_study_before_any_work(cli, tmp_path):
     variants = "variants = [{}, { n_head = 3 }]"  # width 32 is no multiple of 3 heads
     out = tmp_path / "out"
     r = cli("study", tiny(tmp_path, variants=variants), "--out", out)
+    assert r.code == 2 and "multiple of heads" in r.err and "n_head-3" in r.err
+    assert not out.exists()
+
+
+def test_a_failing_cell_is_recorded_and_the_others_go_on(cli, tmp_path, monkeypatch):
+    import dtbench.study.cells as cells
+
+    real = cells.run_cell
+
+    def flaky(job):
+        if "ddt" in job.cell:
+            return {"status": "failed", "error": "injected failure"}
+        return real(job)
+
+    monkeypatch.setattr(cells, "run_cell", flaky)
+    out = tmp_path / "out"
+    r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1)
     assert r.code == 1
     state = json.loads((out / "study.json").read_text())["cells"]
-    failed = {k: c for k, c in state.items() if c["status"] == "failed"}
-    assert len(failed) == 2 and all("multiple of heads" in c["error"] for c in failed.values())
-    assert sum(c["status"] == "done" for c in state.values()) == 2
+    failed = {k for k, c in state.items() if c["status"] == "failed"}
+    assert failed == {k for k in state if "ddt" in k} and len(failed) == 1
+    assert sum(c["status"] == "done" for c in state.values()) == 1
 
 
+@pytest.mark.slow
 def test_killed_study_workers_exit_with_their_parent(tmp_path):
     """Kill only the study's main process while one worker is idle (its short cell done)
     and the other busy: neither may linger."""
@@ -137,6 +156,7 @@ def test_killed_study_workers_exit_with_their_parent(tmp_path):
     assert not [w for w in workers if Path(f"/proc/{w}").exists()]
 
 
+@pytest.mark.slow
 def test_sigterm_stops_a_study_at_once(tmp_path):
     """`kill PID` (SIGTERM) on the study process: it exits within seconds, not when the
     running cells end (and the queued ones after them), and its workers are gone. What a
@@ -169,6 +189,7 @@ def test_sigterm_stops_a_study_at_once(tmp_path):
     assert ckpts and max(ckpts) < 4000  # stopped mid-training, not run to the end
 
 
+@pytest.mark.slow
 def test_killed_study_restarts_to_the_same_results(tmp_path):
     study = tiny(tmp_path, steps=400)
     ref = tmp_path / "ref"
@@ -198,6 +219,7 @@ def test_killed_study_restarts_to_the_same_results(tmp_path):
         pd.testing.assert_frame_equal(a[k], b[k])
 
 
+@pytest.mark.slow
 def test_ray_executor_runs_the_smoke_study_like_the_local_one(tmp_path):
     pytest.importorskip("ray")
     study = load_study("smoke")
@@ -215,7 +237,7 @@ def test_ray_executor_runs_the_smoke_study_like_the_local_one(tmp_path):
 
 def test_a_dead_worker_fails_its_cells_not_the_study(tmp_path, monkeypatch):
     """A worker killed mid-cell (as by the OOM killer) is recorded; the study returns."""
-    import dtbench.study.runner as runner
+    import dtbench.study.cells as runner
 
     study = load_study(str(tiny(tmp_path)))
     monkeypatch.setattr(runner, "run_cell", _die)
@@ -279,6 +301,7 @@ def test_cells_run_seed_major():
     }
 
 
+@pytest.mark.slow
 def test_a_second_study_on_the_same_directory_is_refused(cli, tmp_path):
     """While one process holds the study directory, another run exits 2 and writes nothing."""
     out = tmp_path / "out"
@@ -287,7 +310,8 @@ def test_a_second_study_on_the_same_directory_is_refused(cli, tmp_path):
         [
             sys.executable,
             "-c",
-            "import sys, time; from pathlib import Path; from dtbench.study.runner import _lock; "
+            "import sys, time; from pathlib import Path; "
+            "from dtbench.study.state import lock_study as _lock; "
             "l = _lock(Path(sys.argv[1])); print('locked', flush=True); time.sleep(60)",
             str(out),
         ],
@@ -306,6 +330,7 @@ def test_a_second_study_on_the_same_directory_is_refused(cli, tmp_path):
     assert r.code == 0, r.err
 
 
+@pytest.mark.slow
 def test_status_reports_a_study_without_running_it(cli, tmp_path):
     out = tmp_path / "out"
     r = cli("study", tiny(tmp_path), "--out", out, "--status")
@@ -323,6 +348,7 @@ def test_status_reports_a_study_without_running_it(cli, tmp_path):
     assert (out / "study.json").read_text() == before  # read-only
 
 
+@pytest.mark.slow
 def test_done_cells_are_recorded_at_once_started_ones_go_first_and_running_shows(tmp_path):
     """A re-run study marks finished cells done before any worker starts (they are not
     queued behind the others), runs the cells a stopped study had begun first, and reports
@@ -352,7 +378,7 @@ def test_done_cells_are_recorded_at_once_started_ones_go_first_and_running_shows
         for c in select_cells(study, None)
     ]
     todo = order_jobs(jobs, lambda name, info: events.append((name, info["status"])))
-    assert [j["cell"] for j in todo] == [names[3], names[0]]
+    assert [j.cell for j in todo] == [names[3], names[0]]
     assert events == [(names[1], "done"), (names[2], "done")]
 
     seen: dict[str, list[str]] = {}
@@ -375,6 +401,7 @@ def test_done_cells_are_recorded_at_once_started_ones_go_first_and_running_shows
     assert cells[names[0]]["resumed"] == "trained from scratch"
 
 
+@pytest.mark.slow
 def test_a_cell_whose_folder_holds_another_config_is_refused_not_overwritten(cli, tmp_path):
     out = tmp_path / "out"
     assert cli("study", tiny(tmp_path), "--out", out).code == 0

@@ -6,21 +6,23 @@ import pytest
 
 from dtbench.envs import get_env
 from dtbench.errors import UserError
-from dtbench.evaluate.sweep import parse_targets, read_sweep, run_sweep, summarize, write_sweep
+from dtbench.evaluate.sweep import run_sweep
+from dtbench.evaluate.sweepdir import read_sweep, summarize, write_sweep
+from dtbench.evaluate.targets import parse_targets
 
 HOPPER = get_env("hopper")
 
 
 def test_parse_targets():
-    np.testing.assert_allclose(parse_targets("3600, 1800", HOPPER, 0, 1), [3600, 1800])
-    raw = parse_targets("0:1:3", HOPPER, 0, 1)
+    np.testing.assert_allclose(parse_targets("raw:3600, 1800", HOPPER, 0, 1), [3600, 1800])
+    raw = parse_targets("0:100:3", HOPPER, 0, 1)
     np.testing.assert_allclose(
         raw, [HOPPER.ref_min, (HOPPER.ref_min + HOPPER.ref_max) / 2, HOPPER.ref_max]
     )
     default = parse_targets(None, HOPPER, 100.0, 1000.0)
     assert default[0] == 100.0 and 1200.0 in default
     assert {1800.0, 3600.0} <= set(default) and len(default) == 12
-    for bad in ("0:1", "a,b", "0:1:0", "0:1:2.5"):
+    for bad in ("0:1", "a,b", "0:1:0", "0:1:2.5", "raw:", "3600,1800"):
         with pytest.raises(UserError, match="--targets"):
             parse_targets(bad, HOPPER, 0, 1)
 
@@ -45,7 +47,7 @@ def test_summary_rows_are_exact():
 
 
 def test_sweep_round_trip_and_protocol(smoke_runs, tmp_path):
-    s = run_sweep(smoke_runs["ddt"], "0:1.2:3", episodes=2, bf16="off", max_steps=30)
+    s = run_sweep(smoke_runs["ddt"], "0:120:3", episodes=2, bf16="off", max_steps=30)
     assert len(s.table) == 3 and len(s.episodes) == 6
     assert s.episodes.groupby("target").seed.apply(list).tolist() == [[0, 1]] * 3
     p = s.protocol
@@ -73,7 +75,7 @@ def test_sweep_cli(cli, smoke_runs, tmp_path):
         "--episodes",
         2,
         "--targets",
-        "0:1.2:6",
+        "0:120:6",
         "--out",
         out,
         "--max-steps",

@@ -8,8 +8,9 @@ import torch
 from safetensors.torch import load_file
 
 from dtbench.data.format import Trajectories, save
+from dtbench.evaluate.policy import load_policy
 from dtbench.train.config import TrainConfig, parse_overrides, resolve_config
-from dtbench.train.rundir import load_policy, read_metrics, read_run, training_seconds
+from dtbench.train.rundir import read_metrics, read_run, training_seconds
 from dtbench.train.trainer import resume_run, start_run
 
 
@@ -281,3 +282,41 @@ def test_in_training_evaluation_logs_and_keeps_resume_exact(tmp_path, hopper_ran
     ]
     a_rows = (tmp_path / "a" / "evals.csv").read_text()
     assert a_rows == (tmp_path / "b" / "evals.csv").read_text()
+
+
+def test_train_from_a_toml_file_and_from_a_runs_json(cli, hopper_random, tmp_path):
+    """`--config run.toml` takes every training flag as a key; `--config RUN/run.json`
+    re-launches that run's resolved config; flags on the command line win."""
+    toml = tmp_path / "run.toml"
+    toml.write_text(
+        f'dataset = "{hopper_random}"\nmodel = "bc"\npreset = "smoke"\nsteps = 4\n'
+        f'width = 16\nout = "{tmp_path / "a"}"\n[set]\nlr = 0.002\n'
+    )
+    r = cli("train", "--config", toml, "--seed", 3)
+    assert r.code == 0, r.err
+    a = json.loads((tmp_path / "a" / "run.json").read_text())["config"]
+    assert (a["model"]["model"], a["model"]["d_model"], a["lr"], a["steps"]) == ("bc", 16, 2e-3, 4)
+    assert a["seed"] == 3
+    r = cli("train", "--config", tmp_path / "a" / "run.json", "--seed", 4, "--out", tmp_path / "b")
+    assert r.code == 0, r.err
+    b = json.loads((tmp_path / "b" / "run.json").read_text())["config"]
+    assert {**b, "seed": 3} == a
+    bad = tmp_path / "bad.toml"
+    bad.write_text('modle = "dt"\n')
+    r = cli("train", "--config", bad)
+    assert r.code == 2 and "modle" in r.err
+
+
+def test_tensorboard_logs_the_metrics(cli, hopper_random, tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tb = tmp_path / "tb"
+    run = tmp_path / "run"
+    r = cli("train", hopper_random, "--preset", "smoke", "--out", run, "--tensorboard", tb)
+    assert r.code == 0, r.err
+    ev = EventAccumulator(str(tb))
+    ev.Reload()
+    loss = [e.value for e in ev.Scalars("train/loss")]
+    logged = [float(x.split(",")[1]) for x in (run / "metrics.csv").read_text().split()[1:]]
+    assert [e.step for e in ev.Scalars("train/loss")] == list(range(5, 31, 5))
+    np.testing.assert_allclose(loss, logged, rtol=1e-5)

@@ -1,24 +1,22 @@
-"""The D4RL-style dataset levels (DESIGN.md "Dataset levels"): how each one is made."""
+"""The D4RL-style dataset levels (docs/behavior.md "The levels"): how each one is made."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
-from dtbench.behavior.learner import REPLAY_KEYS
-from dtbench.behavior.rollouts import collect
+from dtbench.behavior.rollouts import rollout_transitions
 from dtbench.behavior.shipped import (
     load_level_actor,
-    policies_root,
     read_card,
     replay_transitions,
     shipped_replay,
 )
-from dtbench.data.format import Trajectories
+from dtbench.data.format import TRANSITION_KEYS, Trajectories
 from dtbench.envs import EnvInfo, check_level
 from dtbench.errors import UserError
+from dtbench.paths import behavior_dir, policies_root
 from dtbench.provenance import command_line, package_versions, utc_now
 
 # medium-replay: None = every transition seen before the medium snapshot
@@ -45,8 +43,7 @@ def _cut(arrays: dict[str, np.ndarray], n: int) -> dict[str, np.ndarray]:
 
 
 def default_learner_dir(env: EnvInfo, seed: int = 0) -> Path:
-    home = Path(os.environ.get("DTBENCH_HOME", Path.home() / ".dtbench"))
-    return home / "behavior" / f"{env.name}-seed{seed}"
+    return behavior_dir(env.name, seed)
 
 
 def build_dataset(
@@ -73,12 +70,12 @@ def build_dataset(
     attrs: dict = {"seed": seed, "num_envs": num_envs}
     if level == "random":
         policy = uniform_random_policy(env.act_dim, seed)
-        arrays = collect(env, policy, n, seed, num_envs, progress, desc)
+        arrays = rollout_transitions(env, policy, n, seed, num_envs, progress, desc)
         attrs["behavior_policy"] = "uniform-random"
     elif level in ("medium", "expert"):
         actor, info = load_level_actor(env, level)
         policy = actor.numpy_policy(np.random.default_rng(seed))
-        arrays = collect(env, policy, n, seed, num_envs, progress, desc)
+        arrays = rollout_transitions(env, policy, n, seed, num_envs, progress, desc)
         attrs.update(
             behavior_policy=f"sac-{level} (learner step {info['step']})",
             behavior_policy_return=info["return_mean"],
@@ -90,7 +87,9 @@ def build_dataset(
             policy = actor.numpy_policy(np.random.default_rng(seed + i))
             size = n // 2 if i == 0 else n - n // 2
             parts.append(
-                collect(env, policy, size, seed + i, num_envs, progress, f"{desc} ({which})")
+                rollout_transitions(
+                    env, policy, size, seed + i, num_envs, progress, f"{desc} ({which})"
+                )
             )
             attrs[f"behavior_policy_{which}_return"] = info["return_mean"]
         arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
@@ -100,7 +99,7 @@ def build_dataset(
         step = int(card["medium"]["step"])
         shipped = None if learner_dir else shipped_replay(env)
         if shipped is not None:
-            arrays = {k: getattr(shipped, k) for k in REPLAY_KEYS}
+            arrays = {k: getattr(shipped, k) for k in TRANSITION_KEYS}
             if arrays["next_observations"] is None:
                 del arrays["next_observations"]  # optional in the format
             source = str(policies_root() / env.name / "replay.hdf5")

@@ -78,11 +78,10 @@ def actor_from_sb3(model) -> TanhGaussianActor:
 def save_actor(actor: TanhGaussianActor, path: Path) -> None:
     from safetensors.torch import save_file
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    save_file({k: v.contiguous() for k, v in actor.state_dict().items()}, tmp)
-    tmp.replace(path)
+    from dtbench.fsutil import write_with
+
+    state = {k: v.contiguous() for k, v in actor.state_dict().items()}
+    write_with(path, lambda p: save_file(state, p))
 
 
 def load_actor(path: Path) -> TanhGaussianActor:

@@ -12,7 +12,7 @@ from dtbench.envs import EnvInfo, make_vector_env
 Policy = Callable[[np.ndarray], np.ndarray]
 
 
-def collect(
+def rollout_transitions(
     env: EnvInfo,
     policy: Policy,
     transitions: int,

@@ -10,8 +10,6 @@ as a dtbench dataset (gzip), which is what `medium-replay` is cut from.
 from __future__ import annotations
 
 import csv
-import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -21,18 +19,14 @@ from dtbench.behavior.policy import load_actor, save_actor
 from dtbench.data.format import Trajectories, load, save
 from dtbench.envs import EnvInfo
 from dtbench.errors import UserError
+from dtbench.fsutil import read_json, write_json
+from dtbench.paths import policies_root
 from dtbench.provenance import utc_now
 
-MEDIUM_BAND = (1 / 3, 1 / 2)  # of the expert's return (DESIGN.md "Dataset levels")
+MEDIUM_BAND = (1 / 3, 1 / 2)  # of the expert's return (docs/behavior.md)
 MEDIUM_NORMALIZED = (25.0, 60.0)  # and D4RL-normalized, the band the shipped medium must meet
 REEVAL_EPISODES = 20
 CANDIDATES = 5
-
-
-def policies_root() -> Path:
-    """$DTBENCH_POLICIES, else the checkout's datasets/policies."""
-    env = os.environ.get("DTBENCH_POLICIES")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "datasets" / "policies"
 
 
 def read_card(env: EnvInfo) -> dict[str, Any]:
@@ -42,7 +36,7 @@ def read_card(env: EnvInfo) -> dict[str, Any]:
             f"no behaviour policies for {env.name} in {path.parent}: train them with "
             f"`dtbench behavior train {env.name}` then `dtbench behavior select {env.name}`"
         )
-    return json.loads(path.read_text())
+    return read_json(path)
 
 
 def load_level_actor(env: EnvInfo, which: str):
@@ -77,7 +71,7 @@ def select_policies(
     [1/3, 1/2] of the expert's and within [25, 60] D4RL-normalized; if none does, the
     snapshot closest to the middle of that range.
     """
-    from dtbench.behavior.sac import evaluate_actor
+    from dtbench.behavior.recipe import evaluate_actor
 
     work = Path(work)
     evals_path = work / "evals.csv"
@@ -85,7 +79,7 @@ def select_policies(
         raise UserError(f"{work} holds no learner evaluations (evals.csv)")
     with open(evals_path) as f:
         evals = [(int(r["step"]), float(r["return_mean"])) for r in csv.DictReader(f)]
-    state = json.loads((work / "state.json").read_text())
+    state = read_json(work / "state.json")
 
     def snap(step: int) -> Path:
         return work / "snapshots" / f"{step:08d}.safetensors"
@@ -164,9 +158,7 @@ def select_policies(
     }
     save(t, out / "replay.hdf5", compress=True)
     card["replay"] = {"file": "replay.hdf5", "transitions": medium_step}
-    tmp = out / ".card.json.tmp"
-    tmp.write_text(json.dumps(card, indent=2) + "\n")
-    os.replace(tmp, out / "card.json")
+    write_json(out / "card.json", card)
     return card
 
 
@@ -193,7 +185,7 @@ def replay_transitions(work: Path, until_step: int) -> dict[str, np.ndarray]:
     """The first `until_step` transitions of the learner's replay buffer, in the order seen
     (dtbench's learner: replay.npz; an SB3 learner: replay.pkl)."""
     if (Path(work) / "replay.npz").is_file():
-        from dtbench.behavior.learner import read_replay
+        from dtbench.behavior.train import read_replay
 
         return read_replay(work, until_step)
     from stable_baselines3.common.save_util import load_from_pkl

@@ -9,7 +9,7 @@ import torch
 
 from dtbench.behavior.levels import uniform_random_policy
 from dtbench.behavior.policy import TanhGaussianActor
-from dtbench.behavior.rollouts import collect
+from dtbench.behavior.rollouts import rollout_transitions
 from dtbench.envs import get_env, make_vector_env
 
 
@@ -30,7 +30,7 @@ def raw_steps_per_s(env_name: str, num_envs: int, steps: int, seed: int = 0) -> 
 def bench_collect(
     env_name: str = "hopper", num_envs: int = 8, transitions: int = 50_000, repeats: int = 3
 ) -> dict:
-    """collect() with the uniform policy and with a SAC-sized actor (2×256, sampled actions),
+    """rollout_transitions() with the uniform policy and a SAC-sized actor (2×256, sampled actions),
     against raw stepping of the same vector env; medians of interleaved repeats."""
     env = get_env(env_name)
     torch.manual_seed(0)
@@ -43,7 +43,7 @@ def bench_collect(
             ("collect_sac_actor", actor.numpy_policy(np.random.default_rng(r))),
         ):
             t0 = time.perf_counter()
-            collect(env, policy, transitions, seed=r, num_envs=num_envs)
+            rollout_transitions(env, policy, transitions, seed=r, num_envs=num_envs)
             times[name].append(transitions / (time.perf_counter() - t0))
     med = {k: float(np.median(v)) for k, v in times.items()}
     return {
@@ -76,8 +76,8 @@ def _dtbench_rate(names: list[str], warm: int, steps: int, bf16: bool) -> float:
     import tempfile
     from pathlib import Path
 
-    from dtbench.behavior.learner import train_group
-    from dtbench.behavior.sac import SACRecipe
+    from dtbench.behavior.recipe import SACRecipe
+    from dtbench.behavior.train import train_group
 
     recipe = SACRecipe(
         total_steps=warm + steps, learning_starts=warm, eval_every=10**9, checkpoint_every=10**9

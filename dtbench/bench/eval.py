@@ -7,12 +7,12 @@ import time
 import numpy as np
 import torch
 
+from dtbench.device import use_bf16
 from dtbench.envs import get_env
+from dtbench.evaluate.policy import TrainedPolicy
 from dtbench.evaluate.rollout import run_serial, run_slots
 from dtbench.models import build_model
 from dtbench.train.config import resolve_config
-from dtbench.train.rundir import TrainedPolicy
-from dtbench.train.trainer import use_bf16
 
 
 def paper_policy(model: str, env_name: str = "hopper", seed: int = 0) -> TrainedPolicy:

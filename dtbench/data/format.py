@@ -34,6 +34,8 @@ ARRAYS: dict[str, tuple[type, int]] = {
 }
 OPTIONAL_ARRAYS: dict[str, tuple[type, int]] = {"next_observations": (np.float32, 2)}
 INDEX_ARRAYS = ("episode_starts", "episode_lengths")
+# every per-transition array, in the order a replay buffer stores them
+TRANSITION_KEYS = (*ARRAYS, *OPTIONAL_ARRAYS)
 
 
 @dataclass

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import shutil
@@ -17,7 +16,7 @@ import numpy as np
 from dtbench.data.format import Trajectories, open_hdf5, validate
 from dtbench.envs import ENVS, EnvInfo, get_env
 from dtbench.errors import UserError
-from dtbench.fsutil import atomic_path
+from dtbench.fsutil import atomic_path, read_json
 from dtbench.provenance import command_line, package_versions, utc_now
 
 _LEVEL_RE = re.compile(r"(medium[-_]replay|medium[-_]expert|medium|expert|random)")
@@ -195,7 +194,7 @@ def read_minari(data_dir: Path, env: str | None = None, level: str | None = None
     env_text = f"{ds.id} {getattr(ds.env_spec, 'id', '')}"
     obs_dim, act_dim = cat["obs"].shape[1], cat["act"].shape[1]
     info = get_env(env) if env else guess_env(env_text, obs_dim, act_dim, str(data_dir))
-    meta = json.loads((data_dir / "metadata.json").read_text())
+    meta = read_json(data_dir / "metadata.json")
     t = Trajectories(
         _float32(cat["obs"], "observations", str(data_dir)),
         _float32(cat["act"], "actions", str(data_dir)),
@@ -247,6 +246,8 @@ def export_minari(t: Trajectories, out: Path, dataset_id: str) -> Path:
     import minari
     from minari.data_collector.episode_buffer import EpisodeBuffer
 
+    # minari resolves its root itself: a relative path would be joined onto it twice
+    out = Path(out).absolute()
     if t.next_observations is None:
         raise UserError(
             "this dataset has no next_observations, so the final observation of each episode "

@@ -22,7 +22,7 @@ import torch
 
 from dtbench.envs import EnvInfo, get_env, make_env
 from dtbench.errors import UserError
-from dtbench.train.rundir import TrainedPolicy
+from dtbench.evaluate.policy import TrainedPolicy
 
 
 @dataclass

@@ -16,7 +16,7 @@ def fast_dropout(x: torch.Tensor, p: float, training: bool) -> torch.Tensor:
     """Inverted dropout whose mask costs one random int64 per 4 elements.
 
     `torch.bernoulli_` draws one random number per element and was a quarter of a training
-    step on a 2-core CPU (REFERENCE §7). Here each random 64-bit word gives four 16-bit
+    step on a 2-core CPU (docs/benchmarks.md). Here each random 64-bit word gives four 16-bit
     uniforms; an element is kept when its uniform is >= round(p * 65536). The drop rate is p
     within 1/65536. On CUDA, F.dropout is already fast and is used instead.
     """
@@ -79,7 +79,7 @@ class MLP(nn.Module):
 
 
 class GRUGate(nn.Module):
-    """GTrXL's gate in place of a residual add (Parisotto et al. 2019, REFERENCE §3):
+    """GTrXL's gate in place of a residual add (Parisotto et al. 2019):
     r = σ(W_r y + U_r x), z = σ(W_z y + U_z x − b_g), ĥ = tanh(W_g y + U_g (r ⊙ x)),
     out = (1 − z) ⊙ x + z ⊙ ĥ, with x the skip stream and y the sublayer output."""
 

@@ -6,6 +6,20 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 MODEL_NAMES = ("dt", "ddt", "bc")
+_TYPES = {"int": (int,), "float": (int, float), "str": (str,), "bool": (bool,)}
+
+
+def check_types(cfg) -> None:
+    """Each field of a config dataclass holds its annotated type (a value from a file or
+    `--set` that does not fit is named, not left to fail later in arithmetic)."""
+    for f in fields(cfg):
+        want = _TYPES.get(str(f.type))
+        v = getattr(cfg, f.name)
+        if want is None:
+            continue
+        ok = isinstance(v, want) and (bool in want or not isinstance(v, bool))
+        if not ok:
+            raise ValueError(f"{f.name} must be {f.type}, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -29,6 +43,7 @@ class ModelConfig:
     fast_dropout: bool = True  # 16-bit-threshold dropout masks (see blocks.fast_dropout)
 
     def __post_init__(self) -> None:
+        check_types(self)
         checks = [
             (self.model in MODEL_NAMES, f"model must be one of {', '.join(MODEL_NAMES)}"),
             (self.context >= 1, "context must be >= 1"),

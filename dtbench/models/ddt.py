@@ -1,4 +1,4 @@
-"""The Decoupled Decision Transformer (DDT, REFERENCE §2) and the BC baseline.
+"""The Decoupled Decision Transformer (DDT; Wang et al. 2026, arXiv 2601.15953) and the BC baseline.
 
 Both see only (s_t, a_t) tokens: 2K tokens for K steps. DDT conditions on the current
 return-to-go R̂_t alone, through adaptive LayerNorm on the final hidden state of the s_t

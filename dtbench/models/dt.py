@@ -1,4 +1,4 @@
-"""The Decision Transformer (Chen et al. 2021), gym/MuJoCo variant (REFERENCE §1).
+"""The Decision Transformer (Chen et al. 2021), gym/MuJoCo variant (kzl/decision-transformer gym/).
 
 Follows kzl/decision-transformer `gym/decision_transformer/models/decision_transformer.py`:
 tokens (R̂_t, s_t, a_t) per step, linear modality embeddings plus a timestep embedding added

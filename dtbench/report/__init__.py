@@ -12,7 +12,7 @@ import pandas as pd
 
 from dtbench.fsutil import atomic_path, check_out_path
 from dtbench.provenance import command_line, utc_now
-from dtbench.report.collect import collect_inputs
+from dtbench.report.inputs import collect_inputs
 from dtbench.report.plots import context_figure, loss_figure, response_figure
 from dtbench.report.tables import (
     Curve,

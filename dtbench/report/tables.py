@@ -11,7 +11,7 @@ from scipy import stats
 from dtbench.analysis.boundary import Boundary, analyze_curve
 from dtbench.analysis.stats import seed_stats
 from dtbench.envs import get_env
-from dtbench.report.collect import Inputs, Item
+from dtbench.report.inputs import Inputs, Item
 from dtbench.train.rundir import training_seconds
 
 

@@ -7,7 +7,7 @@
     variants = [{}, {residual = "gated"}]     # config overrides per variant (optional)
     [data]   transitions = 3000, seed = 0     # per dataset (optional: the level's default)
     [train]  preset = "smoke", steps = 30, set = {lr = 1e-3}   (steps, set optional)
-    [sweep]  targets = "0:1.2:6", episodes = 2, max_steps = 50 (targets, max_steps optional)
+    [sweep]  targets = "0:120:6", episodes = 2, max_steps = 50 (targets, max_steps optional)
     [report] bootstrap = 100
     [resources] threads_per_cell = 1          # torch threads (and Ray CPUs) per cell
 
@@ -19,14 +19,15 @@ from __future__ import annotations
 import itertools
 import tomllib
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from dtbench.envs import check_level, get_env
 from dtbench.errors import UserError
+from dtbench.evaluate.targets import check_spec
 from dtbench.models.config import MODEL_NAMES
-from dtbench.train.config import PRESETS, parse_overrides
+from dtbench.paths import studies_root
+from dtbench.train.config import PRESETS, parse_overrides, resolve_config
 
 _KNOWN = {
     "": {"name", "description", "grid", "data", "train", "sweep", "report", "resources"},
@@ -82,8 +83,25 @@ class Study:
 
 
 def shipped_studies() -> dict[str, Path]:
-    root = resources.files("dtbench") / "studies"
-    return {Path(str(p)).stem: Path(str(p)) for p in root.iterdir() if str(p).endswith(".toml")}
+    root = studies_root()
+    return {p.stem: p for p in root.iterdir() if p.suffix == ".toml"}
+
+
+def cell_config(study: Study, cell: Cell):
+    """A cell's TrainConfig: the study's preset and overrides, then the cell's variant,
+    context, seed and the study's steps and threads."""
+    env = get_env(cell.env)
+    kv: dict[str, Any] = {
+        **study.overrides,
+        **dict(cell.variant),
+        "seed": cell.seed,
+        "threads": study.threads_per_cell,
+    }
+    if cell.context is not None:
+        kv["context"] = cell.context
+    if study.steps is not None:
+        kv["steps"] = study.steps
+    return resolve_config(study.preset, cell.model, env.obs_dim, env.act_dim, kv)
 
 
 def _check_keys(doc: dict, source: str) -> None:
@@ -96,6 +114,13 @@ def _check_keys(doc: dict, source: str) -> None:
             raise UserError(
                 f"{source}: unknown key(s) {', '.join(sorted(extra))} in [{section or 'top level'}]"
             )
+
+
+def _int(src: str, section: str, table: dict, key: str, default: int) -> int:
+    v = table.get(key, default)
+    if not isinstance(v, int) or isinstance(v, bool):
+        raise UserError(f"{src}: [{section}] {key} must be an integer, got {v!r}")
+    return v
 
 
 def load_study(name_or_path: str) -> Study:
@@ -137,13 +162,18 @@ def load_study(name_or_path: str) -> Study:
         if k is not None and (not isinstance(k, int) or k < 1):
             raise UserError(f"{src}: contexts must be positive integers, got {k!r}")
     seeds = lst("seeds", [0])
-    if not all(isinstance(s, int) for s in seeds):
-        raise UserError(f"{src}: seeds must be integers")
+    if not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
+        raise UserError(f"{src}: [grid] seeds must be non-negative integers, got {seeds}")
     variants = []
     for v in lst("variants", [{}]):
         if not isinstance(v, dict):
             raise UserError(f"{src}: each variant is a table of config overrides")
         parse_overrides([f"{k}={v[k]}" for k in v])  # names must be config keys
+        if "context" in v and grid.get("contexts") is not None:
+            raise UserError(
+                f"{src}: variant {v} sets context, which [grid] contexts also sets: give K in "
+                "one place (contexts, or a model table like {model = \"dt\", context = 1})"
+            )
         variants.append(tuple(sorted(v.items())))
     train = doc.get("train", {})
     preset = train.get("preset", "cpu")
@@ -174,15 +204,15 @@ def load_study(name_or_path: str) -> Study:
         cells=cells,
         datasets=[(e, lv) for e in envs for lv in levels],
         transitions=data.get("transitions"),
-        data_seed=int(data.get("seed", 0)),
+        data_seed=_int(src, "data", data, "seed", 0),
         preset=preset,
         steps=train.get("steps"),
         overrides=overrides,
         targets=sweep.get("targets"),
-        episodes=int(sweep.get("episodes", 10)),
+        episodes=_int(src, "sweep", sweep, "episodes", 10),
         max_steps=sweep.get("max_steps"),
-        bootstrap=int(doc.get("report", {}).get("bootstrap", 300)),
-        threads_per_cell=int(res.get("threads_per_cell", 1)),
+        bootstrap=_int(src, "report", doc.get("report", {}), "bootstrap", 300),
+        threads_per_cell=_int(src, "resources", res, "threads_per_cell", 1),
         source=src,
         raw=doc,
     )
@@ -195,4 +225,15 @@ def load_study(name_or_path: str) -> Study:
             raise UserError(f"{src}: {key} must be a positive integer")
     if study.episodes < 1 or study.threads_per_cell < 1:
         raise UserError(f"{src}: episodes and threads_per_cell must be >= 1")
+    if study.data_seed < 0:
+        raise UserError(f"{src}: [data] seed must be >= 0")
+    try:
+        check_spec(study.targets)
+    except UserError as e:
+        raise UserError(f"{src}: [sweep] targets: {e}") from None
+    for cell in cells:  # every cell's config, before any dataset is collected
+        try:
+            cell_config(study, cell)
+        except UserError as e:
+            raise UserError(f"{src}: cell {cell.name}: {e}") from None
     return study

@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from dtbench.errors import UserError
-from dtbench.models.config import ModelConfig
+from dtbench.models.config import ModelConfig, check_types
 
 
 @dataclass(frozen=True)
@@ -31,6 +31,33 @@ class TrainConfig:
     bf16: str = "auto"  # auto | on | off: bf16 autocast (auto: on where the CPU has AMX, CUDA)
     threads: int = 0  # torch CPU threads; 0 = all cores
 
+    def __post_init__(self) -> None:
+        check_types(self)
+        checks = [
+            (self.steps >= 1, "steps must be >= 1"),
+            (self.batch_size >= 1, "batch_size must be >= 1"),
+            (self.lr > 0, "lr must be > 0"),
+            (self.weight_decay >= 0, "weight_decay must be >= 0"),
+            (self.warmup_steps >= 0, "warmup_steps must be >= 0"),
+            (self.grad_clip > 0, "grad_clip must be > 0"),
+            (self.seed >= 0, f"seed must be >= 0, got {self.seed}"),
+            (
+                self.checkpoint_every >= 1 and self.log_every >= 1,
+                "checkpoint/log intervals must be >= 1",
+            ),
+            (self.device in ("auto", "cpu", "cuda"), "device must be auto, cpu or cuda"),
+            (self.bf16 in ("auto", "on", "off"), "bf16 must be auto, on or off"),
+            (0 < self.top_percent <= 100, "top_percent must be in (0, 100]"),
+            (
+                self.eval_every >= 0 and self.eval_episodes >= 1,
+                "eval_every >= 0, eval_episodes >= 1",
+            ),
+            (self.threads >= 0, "threads must be >= 0"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(message)
+
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
@@ -41,41 +68,24 @@ class TrainConfig:
         return cls(model=ModelConfig.from_dict(d["model"]), **rest)
 
 
-# The DT paper's network (REFERENCE §1), shared by the cpu and paper presets.
+# The DT paper's network (kzl/decision-transformer gym/experiment.py), shared by the cpu and
+# paper presets.
 _PAPER_NET = dict(context=20, n_layer=3, n_head=1, d_model=128, dropout=0.1)
+
+_SMOKE_NET = dict(context=5, n_layer=1, n_head=1, d_model=32, dropout=0.1)
+_SCHEDULE_KEYS = ("steps", "batch_size", "lr", "warmup_steps", "checkpoint_every", "log_every")
 
 # Presets fix the schedule and the network size; --context/--steps/--set override them.
 PRESETS: dict[str, dict[str, Any]] = {
-    # seconds on 2 cores: for CI and tests
-    "smoke": dict(
-        steps=30,
-        batch_size=16,
-        lr=1e-3,
-        warmup_steps=5,
-        checkpoint_every=10,
-        log_every=5,
-        model=dict(context=5, n_layer=1, n_head=1, d_model=32, dropout=0.1),
-    ),
-    # a useful model in minutes on 2 cores: the paper's network, a shorter, hotter schedule
-    "cpu": dict(
-        steps=6000,
-        batch_size=64,
-        lr=3e-4,
-        warmup_steps=600,
-        checkpoint_every=1000,
-        log_every=100,
-        model=_PAPER_NET,
-    ),
-    # the DT paper's gym settings (REFERENCE §1)
-    "paper": dict(
-        steps=100_000,
-        batch_size=64,
-        lr=1e-4,
-        warmup_steps=10_000,
-        checkpoint_every=5000,
-        log_every=500,
-        model=_PAPER_NET,
-    ),
+    name: {**dict(zip(_SCHEDULE_KEYS, schedule, strict=True)), "model": net}
+    for name, schedule, net in (
+        # seconds on 2 cores: for CI and tests
+        ("smoke", (30, 16, 1e-3, 5, 10, 5), _SMOKE_NET),
+        # a useful model in minutes on 2 cores: the paper's network, a shorter, hotter schedule
+        ("cpu", (6000, 64, 3e-4, 600, 1000, 100), _PAPER_NET),
+        # the DT paper's gym settings (kzl/decision-transformer gym/experiment.py)
+        ("paper", (100_000, 64, 1e-4, 10_000, 5000, 500), _PAPER_NET),
+    )
 }
 
 _MODEL_KEYS = {f.name for f in fields(ModelConfig)}
@@ -116,21 +126,6 @@ def resolve_config(
     for k, v in overrides.items():
         (model_kw if k in _MODEL_KEYS else train_kw)[k] = v
     try:
-        cfg = TrainConfig(model=ModelConfig(**model_kw), **train_kw)
+        return TrainConfig(model=ModelConfig(**model_kw), **train_kw)
     except (ValueError, TypeError) as e:
         raise UserError(f"bad training config: {e}") from None
-    checks = [
-        (cfg.steps >= 1, "steps must be >= 1"),
-        (cfg.batch_size >= 1, "batch_size must be >= 1"),
-        (cfg.lr > 0, "lr must be > 0"),
-        (cfg.warmup_steps >= 0, "warmup_steps must be >= 0"),
-        (cfg.checkpoint_every >= 1 and cfg.log_every >= 1, "checkpoint/log intervals must be >= 1"),
-        (cfg.device in ("auto", "cpu", "cuda"), "device must be auto, cpu or cuda"),
-        (cfg.bf16 in ("auto", "on", "off"), "bf16 must be auto, on or off"),
-        (0 < cfg.top_percent <= 100, "top_percent must be in (0, 100]"),
-        (cfg.eval_every >= 0 and cfg.eval_episodes >= 1, "eval_every >= 0, eval_episodes >= 1"),
-    ]
-    for ok, message in checks:
-        if not ok:
-            raise UserError(f"bad training config: {message}")
-    return cfg

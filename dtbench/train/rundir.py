@@ -1,4 +1,4 @@
-"""The run directory: everything needed to evaluate or resume a run (DESIGN.md "Run directory").
+"""The run directory, read without torch: everything needed to evaluate or resume a run.
 
 RUN/run.json           resolved config, dataset path and fingerprint, state mean/std,
                        RTG scale, package versions, status, final figures
@@ -6,6 +6,9 @@ RUN/metrics.csv        step, loss, lr, steps_per_s, elapsed_s (training seconds 
                        summed over the sessions of a resumed run)
 RUN/checkpoint.pt      latest resumable state (loads with torch.load(weights_only=True))
 RUN/model.safetensors  final weights
+
+`read_run` validates run.json as `data.format.load` validates a dataset, so a damaged
+file is named as such instead of surfacing later as a shape error or a non-finite action.
 """
 
 from __future__ import annotations
@@ -13,13 +16,9 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
-import os
-from dataclasses import dataclass
+import math
 from pathlib import Path
 from typing import Any
-
-import numpy as np
-import torch
 
 from dtbench.errors import UserError
 from dtbench.train.config import TrainConfig
@@ -28,19 +27,7 @@ RUN_JSON = "run.json"
 METRICS = "metrics.csv"
 CHECKPOINT = "checkpoint.pt"
 WEIGHTS = "model.safetensors"
-
-
-def write_json(path: Path, obj: Any) -> None:
-    """Atomic JSON write: a reader never sees a half-written file."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=2) + "\n")
-    os.replace(tmp, path)
-
-
-def save_torch(path: Path, obj: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+DATASET_KEYS = ("env_id", "level", "fingerprint", "return_min", "return_max", "return_mean")
 
 
 def file_fingerprint(path: Path) -> str:
@@ -51,8 +38,37 @@ def file_fingerprint(path: Path) -> str:
     return "sha256:" + h.hexdigest()
 
 
+def _finite(x) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def check_meta(meta: dict[str, Any], cfg: TrainConfig) -> str | None:
+    """What is wrong with a run.json's contents, or None."""
+    obs_dim = cfg.model.obs_dim
+    for key in ("state_mean", "state_std"):
+        v = meta.get(key)
+        if not isinstance(v, list) or len(v) != obs_dim:
+            n = len(v) if isinstance(v, list) else "no"
+            return f"{key} has {n} values but the model's obs_dim is {obs_dim}"
+        if not all(_finite(x) for x in v):
+            return f"{key} holds a value that is not a finite number"
+    if not all(x > 0 for x in meta["state_std"]):
+        return "state_std holds a value <= 0 (states are divided by it)"
+    if not (_finite(meta.get("rtg_scale")) and meta["rtg_scale"] > 0):
+        return f"rtg_scale must be a number > 0, got {meta.get('rtg_scale')!r}"
+    data = meta.get("dataset")
+    if not isinstance(data, dict):
+        return "no dataset record"
+    missing = [k for k in DATASET_KEYS if k not in data]
+    if missing:
+        return f"the dataset record lacks {', '.join(missing)}"
+    if not all(_finite(data[k]) for k in ("return_min", "return_max", "return_mean")):
+        return "the dataset's returns are not finite numbers"
+    return None
+
+
 def read_run(run: Path) -> dict[str, Any]:
-    """run.json of a run directory, with one-line errors for what is not a run."""
+    """run.json of a run directory, validated; one-line errors for what is not a run."""
     run = Path(run)
     if not run.exists():
         raise UserError(f"run directory {run} does not exist")
@@ -60,10 +76,17 @@ def read_run(run: Path) -> dict[str, Any]:
         raise UserError(f"{run} is not a dtbench run directory (no {RUN_JSON})")
     try:
         meta = json.loads((run / RUN_JSON).read_text())
-        TrainConfig.from_dict(meta["config"])
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+        cfg = TrainConfig.from_dict(meta["config"])
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError) as e:
         raise UserError(f"{run / RUN_JSON} is damaged: {e}") from None
+    problem = check_meta(meta, cfg)
+    if problem:
+        raise UserError(f"{run / RUN_JSON} is damaged: {problem}")
     return meta
+
+
+def run_config(meta: dict[str, Any]) -> TrainConfig:
+    return TrainConfig.from_dict(meta["config"])
 
 
 def read_metrics(run: Path) -> list[dict[str, float]]:
@@ -71,65 +94,19 @@ def read_metrics(run: Path) -> list[dict[str, float]]:
     path = Path(run) / METRICS
     if not path.is_file():
         return []
-    with open(path) as f:
-        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    try:
+        with open(path) as f:
+            return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    except (ValueError, TypeError) as e:
+        raise UserError(f"{path} is damaged: {e}") from None
 
 
 def training_seconds(rows: list[dict[str, float]]) -> float:
-    """Wall seconds spent on the logged steps: the sum over rows of steps / (steps/s).
-    Right for a run resumed any number of times (steps redone after a stop count once) and
-    for runs whose elapsed_s restarted at each resume (dtbench before 2026-12-13)."""
+    """Wall seconds spent on the logged steps: the sum over rows of steps / (steps/s), which
+    counts steps redone after a resume once."""
     total, prev = 0.0, 0.0
     for r in rows:
         if r["steps_per_s"] > 0:
             total += (r["step"] - prev) / r["steps_per_s"]
         prev = r["step"]
     return total
-
-
-@dataclass
-class TrainedPolicy:
-    """A trained model with the preprocessing it was trained with."""
-
-    model: torch.nn.Module
-    config: TrainConfig
-    env_id: str
-    state_mean: np.ndarray
-    state_std: np.ndarray
-    rtg_scale: float
-    checkpoint: str  # which weights: "final" or "step N"
-    meta: dict[str, Any]
-
-
-def load_policy(run: Path, device: str = "cpu") -> TrainedPolicy:
-    """The run's final weights, or its latest checkpoint when it has not finished."""
-    from safetensors.torch import load_file
-
-    from dtbench.models import build_model
-
-    run = Path(run)
-    meta = read_run(run)
-    cfg = TrainConfig.from_dict(meta["config"])
-    model = build_model(cfg.model)
-    if (run / WEIGHTS).is_file():
-        state, which = load_file(run / WEIGHTS), "final"
-    elif (run / CHECKPOINT).is_file():
-        ckpt = torch.load(run / CHECKPOINT, map_location="cpu", weights_only=True)
-        state, which = ckpt["model"], f"step {ckpt['step']}"
-    else:
-        raise UserError(f"{run} has neither {WEIGHTS} nor {CHECKPOINT}: it holds no weights")
-    try:
-        model.load_state_dict(state)
-    except RuntimeError as e:
-        raise UserError(f"{run}: weights do not fit the saved config: {e}") from None
-    model.to(device).eval()
-    return TrainedPolicy(
-        model=model,
-        config=cfg,
-        env_id=meta["dataset"]["env_id"],
-        state_mean=np.asarray(meta["state_mean"], np.float32),
-        state_std=np.asarray(meta["state_std"], np.float32),
-        rtg_scale=float(meta["rtg_scale"]),
-        checkpoint=which,
-        meta=meta,
-    )

@@ -6,7 +6,6 @@ import csv
 import json
 import time
 from collections.abc import Callable
-from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -16,10 +15,12 @@ import torch.nn.functional as F
 
 from dtbench.data.format import Trajectories, load
 from dtbench.data.sampler import Batch, SegmentSampler, state_stats, top_episodes
+from dtbench.device import autocast, pick_device, use_bf16
 from dtbench.errors import UserError
-from dtbench.fsutil import check_out_path
+from dtbench.fsutil import check_out_path, save_torch, write_json, write_with
 from dtbench.models import build_model, count_parameters
 from dtbench.provenance import command_line, package_versions, utc_now
+from dtbench.train.checkpoint import read_checkpoint
 from dtbench.train.config import TrainConfig
 from dtbench.train.rundir import (
     CHECKPOINT,
@@ -29,34 +30,12 @@ from dtbench.train.rundir import (
     file_fingerprint,
     read_metrics,
     read_run,
-    save_torch,
+    run_config,
     training_seconds,
-    write_json,
 )
 
 METRIC_FIELDS = ("step", "loss", "lr", "steps_per_s", "elapsed_s")
 EVALS = "evals.csv"
-
-
-def pick_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise UserError("--device cuda was asked for but no CUDA device is available")
-    return torch.device(name)
-
-
-def use_bf16(setting: str, device: torch.device) -> bool:
-    """auto: on CUDA with bf16 support, and on CPUs with AMX tiles (bf16 matmuls ~8× fp32)."""
-    if setting != "auto":
-        return setting == "on"
-    if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
-    return bool(getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)())
-
-
-def autocast(device: torch.device, enabled: bool):
-    return torch.autocast(device.type, dtype=torch.bfloat16) if enabled else nullcontext()
 
 
 def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
@@ -110,6 +89,7 @@ class TrainingRun:
         )
         self.step = 0
         self.elapsed_before = 0.0  # training seconds of the steps before a resume
+        self.tensorboard = None  # an optional SummaryWriter, beside metrics.csv
 
     # -- checkpoints --------------------------------------------------------------------
     def save_checkpoint(self) -> None:
@@ -126,7 +106,7 @@ class TrainingRun:
         save_torch(self.run / CHECKPOINT, state)
 
     def load_checkpoint(self) -> None:
-        ckpt = torch.load(self.run / CHECKPOINT, map_location=self.device, weights_only=True)
+        ckpt = read_checkpoint(self.run / CHECKPOINT, map_location=self.device)
         self.model.load_state_dict(ckpt["model"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.scheduler.load_state_dict(ckpt["scheduler"])
@@ -198,6 +178,13 @@ class TrainingRun:
                         }
                     )
                     mf.flush()
+                    if self.tensorboard is not None:
+                        for key, v in (
+                            ("loss", loss_sum / n_loss),
+                            ("lr", self.scheduler.get_last_lr()[0]),
+                            ("steps_per_s", sps),
+                        ):
+                            self.tensorboard.add_scalar(f"train/{key}", v, self.step)
                     if task is not None:
                         progress.update(task, completed=self.step, loss=loss_sum / n_loss, sps=sps)
                     t_log, step_log, loss_sum, n_loss = now, self.step, 0.0, 0
@@ -218,8 +205,8 @@ class TrainingRun:
         """Roll the current weights out at the DT paper's targets with the sweep engine and
         append a row to evals.csv. Uses no RNG of training, so resumes stay exact."""
         from dtbench.envs import get_env
+        from dtbench.evaluate.policy import TrainedPolicy
         from dtbench.evaluate.rollout import run_slots
-        from dtbench.train.rundir import TrainedPolicy
 
         env = get_env(self.meta["dataset"]["env_id"])
         e = self.cfg.eval_episodes
@@ -258,9 +245,7 @@ class TrainingRun:
         from safetensors.torch import save_file
 
         state = {k: v.detach().cpu().contiguous() for k, v in self.model.state_dict().items()}
-        tmp = self.run / f".{WEIGHTS}.tmp"
-        save_file(state, tmp)
-        tmp.replace(self.run / WEIGHTS)
+        write_with(self.run / WEIGHTS, lambda p: save_file(state, p))
         self.meta.update(
             status="finished",
             finished_at=utc_now(),
@@ -270,6 +255,8 @@ class TrainingRun:
             final_loss=_last_loss(self.run / METRICS),
         )
         write_json(self.run / RUN_JSON, self.meta)
+        if self.tensorboard is not None:
+            self.tensorboard.close()
 
 
 def _last_loss(path: Path) -> float | None:
@@ -308,13 +295,17 @@ def new_run_meta(cfg: TrainConfig, dataset: Path, data: Trajectories, n_params: 
 def start_run(
     dataset: Path, cfg: TrainConfig, run: Path, force: bool = False
 ) -> tuple[TrainingRun, Trajectories]:
-    """Create the run directory for a fresh run (refusing to overwrite one without force)."""
+    """Create the run directory for a fresh run (refusing to overwrite one without force).
+    Every check runs first: a refused run leaves nothing on disk."""
     import shutil
 
     data = load(dataset)
     if (cfg.model.obs_dim, cfg.model.act_dim) != (data.env.obs_dim, data.env.act_dim):
         raise UserError("config dims do not fit the dataset's env")
+    pick_device(cfg.device)
     run = Path(run)
+    if run.exists() and not run.is_dir():
+        raise UserError(f"{run} exists and is not a directory")
     if run.exists() and any(run.iterdir()):
         if (run / RUN_JSON).exists() and not force:
             raise UserError(
@@ -322,28 +313,68 @@ def start_run(
                 "or --force to start over"
             )
         check_out_path(run, force)
-        shutil.rmtree(run)
-    run.mkdir(parents=True, exist_ok=True)
     n_params = count_parameters(build_model(cfg.model))
     meta = new_run_meta(cfg, dataset, data, n_params)
+    tr = TrainingRun(run, cfg, data, meta)
+    if run.exists():
+        shutil.rmtree(run)
+    try:
+        run.mkdir(parents=True)
+    except OSError as e:
+        raise UserError(f"cannot create run directory {run}: {e.strerror or e}") from None
     write_json(run / RUN_JSON, meta)
-    return TrainingRun(run, cfg, data, meta), data
+    return tr, data
 
 
-def resume_run(run: Path, dataset: Path | None = None) -> tuple[TrainingRun, Trajectories]:
-    """Reopen a run directory at its checkpoint; the dataset must be the same file content."""
+# what a resume may change: the rest would make it another run
+RESUME_CHANGES = ("steps", "device", "threads")
+
+
+def resume_run(
+    run: Path, dataset: Path | None = None, changes: dict[str, Any] | None = None
+) -> tuple[TrainingRun, Trajectories] | None:
+    """Reopen a run directory at its checkpoint; the dataset must be the same file content.
+
+    `changes` may raise `steps` (to extend the run) and set `device` and `threads`; any
+    other key is refused. A finished run that is not extended is left untouched: None.
+    """
+    from dataclasses import replace
+
     run = Path(run)
     meta = read_run(run)
-    cfg = TrainConfig.from_dict(meta["config"])
+    cfg = run_config(meta)
+    changes = dict(changes or {})
+    bad = sorted(set(changes) - set(RESUME_CHANGES))
+    if bad:
+        raise UserError(
+            f"--resume continues {run} as it was configured: {', '.join(bad)} cannot change "
+            f"(that would be another run); a resume may set {', '.join(RESUME_CHANGES)}"
+        )
     path = Path(dataset) if dataset else Path(meta["dataset"]["path"])
+    if dataset is not None and file_fingerprint(path) != meta["dataset"]["fingerprint"]:
+        raise UserError(f"{path} is not the dataset {run} was trained on (fingerprint differs)")
+    new_steps = changes.get("steps", cfg.steps)
+    if meta.get("status") == "finished" and new_steps <= int(meta.get("steps_done", cfg.steps)):
+        return None
+    at = int(read_checkpoint(run / CHECKPOINT)["step"]) if (run / CHECKPOINT).is_file() else 0
+    if new_steps < at:
+        raise UserError(f"--steps {new_steps} is below the {at} steps {run} has done")
+    try:
+        cfg = replace(cfg, **changes)
+    except (TypeError, ValueError) as e:
+        raise UserError(f"bad training config: {e}") from None
+    pick_device(cfg.device)
     data = load(path)
     if file_fingerprint(path) != meta["dataset"]["fingerprint"]:
         raise UserError(f"{path} is not the dataset {run} was trained on (fingerprint differs)")
     tr = TrainingRun(run, cfg, data, meta)
-    if (run / CHECKPOINT).exists():
+    if at:
         tr.load_checkpoint()
     else:  # killed before its first checkpoint: start again from step 0
         tr._trim_metrics()
+    if changes:
+        meta["config"] = cfg.to_dict()
+        meta.setdefault("changed_on_resume", []).append({"at": utc_now(), **changes})
     meta["status"] = "running"
     meta.setdefault("resumed_at", []).append(utc_now())
     write_json(run / RUN_JSON, meta)

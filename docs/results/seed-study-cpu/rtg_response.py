@@ -31,7 +31,8 @@ import torch
 from dtbench.data.format import load
 from dtbench.data.sampler import SegmentSampler
 from dtbench.envs import get_env
-from dtbench.train.rundir import load_policy, read_run
+from dtbench.evaluate.policy import load_policy
+from dtbench.train.rundir import read_run
 
 TARGETS = tuple(range(0, 130, 10))  # normalized, the study's sweep grid
 SATURATED = 0.98

@@ -10,7 +10,7 @@ from typing import Any
 import pandas as pd
 
 from dtbench.errors import UserError
-from dtbench.evaluate.sweep import Sweep, read_sweep
+from dtbench.evaluate.sweepdir import Sweep, read_sweep
 from dtbench.train.rundir import read_metrics
 
 VARIANT_KEYS = ("model", "context", "timestep_embedding", "residual")

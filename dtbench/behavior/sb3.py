@@ -1,52 +1,28 @@
-"""The behaviour learner: Stable-Baselines3's SAC with RL-zoo settings, resumable.
+"""Stable-Baselines3's SAC with the same recipe: the reference learner, resumable.
 
-A training directory holds:
+A training directory holds, beside the files of every learner (recipe.py):
 
     WORK/sac.zip             SB3 model (actor, critics, optimizers, entropy coefficient)
     WORK/replay.pkl          SB3 replay buffer: every transition the learner saw, in order
-    WORK/evals.csv           step, return_mean, return_std, episodes, wall_s
-    WORK/snapshots/STEP.safetensors   the actor at each evaluation (what collect rolls out)
-    WORK/state.json          recipe, steps done, wall time
 
-Checkpoints (the first two files and state.json) are written every `checkpoint_every` steps
+Checkpoints (these two files and state.json) are written every `checkpoint_every` steps
 by write-then-rename; `train_behavior` on an existing directory continues from the last one.
 """
 
 from __future__ import annotations
 
-import csv
-import json
-import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from dtbench.behavior.policy import TanhGaussianActor, actor_from_sb3, save_actor
+from dtbench.behavior.policy import actor_from_sb3, save_actor
+from dtbench.behavior.recipe import SACRecipe, append_eval, evaluate_actor, trim_evals
 from dtbench.envs import EnvInfo, make_env
 from dtbench.errors import UserError
+from dtbench.fsutil import read_json, write_json, write_with
 from dtbench.provenance import package_versions, utc_now
-
-
-@dataclass(frozen=True)
-class SACRecipe:
-    """SB3 / RL-zoo SAC settings for MuJoCo locomotion (REFERENCE §5)."""
-
-    total_steps: int = 1_000_000
-    learning_rate: float = 3e-4
-    buffer_size: int = 1_000_000
-    batch_size: int = 256
-    tau: float = 0.005
-    gamma: float = 0.99
-    learning_starts: int = 10_000
-    net_arch: tuple[int, ...] = (256, 256)
-    seed: int = 0
-    eval_every: int = 10_000  # env steps between evaluations (and actor snapshots)
-    eval_episodes: int = 10  # stochastic-policy episodes per evaluation
-    checkpoint_every: int = 20_000
-    threads: int = 1  # leave the other core to the rest of the machine
 
 
 def _make_hooks(*args):
@@ -81,7 +57,7 @@ def _make_hooks(*args):
             if n % self.recipe.eval_every == 0:
                 self._evaluate(n)
             if n % self.recipe.checkpoint_every == 0:
-                self._checkpoint(n)
+                self.checkpoint(n)
             if self.task is not None and n % 500 == 0:
                 now = time.perf_counter()
                 sps = (n - self.n_mark) / max(now - self.t_mark, 1e-9)
@@ -99,51 +75,13 @@ def _make_hooks(*args):
         def wall(self) -> float:
             return self.wall0 + time.perf_counter() - self.t0
 
-        def _checkpoint(self, n: int) -> None:
-            _atomic(self.work / "sac.zip", lambda p: self.model.save(p))
-            _atomic(self.work / "replay.pkl", lambda p: self.model.save_replay_buffer(p))
+        def checkpoint(self, n: int) -> None:
+            write_with(self.work / "sac.zip", self.model.save)
+            write_with(self.work / "replay.pkl", self.model.save_replay_buffer)
             self.state.update(steps_done=n, wall_s=self.wall(), updated_at=utc_now())
-            _write_json(self.work / "state.json", self.state)
+            write_json(self.work / "state.json", self.state)
 
     return Hooks(*args)
-
-
-def _atomic(path: Path, write) -> None:
-    # SB3 appends suffixes to some paths; write to a suffix-preserving temporary name
-    tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")
-    write(tmp)
-    os.replace(tmp, path)
-
-
-def _write_json(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2) + "\n")
-    os.replace(tmp, path)
-
-
-def evaluate_actor(
-    actor: TanhGaussianActor, env: EnvInfo, episodes: int, seed: int, deterministic: bool = False
-) -> tuple[float, float]:
-    """Mean and std of the return of `episodes` episodes, one per env (reset seeds seed+i),
-    with sampled actions (or the mean action when deterministic)."""
-    rng = np.random.default_rng(seed)
-    policy = actor.numpy_policy(rng, deterministic=deterministic)
-    envs = [make_env(env) for _ in range(episodes)]
-    obs = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)])
-    returns = np.zeros(episodes)
-    live = np.arange(episodes)
-    while len(live):
-        act = policy(obs[live])
-        done = np.zeros(len(live), bool)
-        for j, i in enumerate(live):
-            o, r, term, trunc, _ = envs[i].step(act[j])
-            returns[i] += r
-            obs[i] = o
-            done[j] = term or trunc
-        live = live[~done]
-    for e in envs:
-        e.close()
-    return float(returns.mean()), float(returns.std())
 
 
 def train_behavior(
@@ -159,7 +97,7 @@ def train_behavior(
     work = Path(work)
     state_path = work / "state.json"
     if state_path.exists():
-        state = json.loads(state_path.read_text())
+        state = read_json(state_path)
         saved = SACRecipe(**{**state["recipe"], "net_arch": tuple(state["recipe"]["net_arch"])})
         if recipe is not None and recipe.total_steps != saved.total_steps:
             saved = SACRecipe(**{**asdict(saved), "total_steps": recipe.total_steps})
@@ -181,7 +119,7 @@ def train_behavior(
     if (work / "sac.zip").exists():
         model = SAC.load(work / "sac.zip", env=gym_env, device="cpu")
         model.load_replay_buffer(work / "replay.pkl")
-        _trim_evals(work, model.num_timesteps)
+        trim_evals(work, model.num_timesteps)
     else:
         model = SAC(
             "MlpPolicy",
@@ -201,26 +139,5 @@ def train_behavior(
     hooks = _make_hooks(work, recipe, env, state, progress)
     if remaining > 0:
         model.learn(remaining, callback=hooks, reset_num_timesteps=False)
-        hooks._checkpoint(model.num_timesteps)
+        hooks.checkpoint(model.num_timesteps)
     return state
-
-
-def append_eval(work: Path, n: int, mean: float, std: float, episodes: int, wall: float) -> None:
-    """One row of a learner's evals.csv (step, return_mean, return_std, episodes, wall_s)."""
-    path = work / "evals.csv"
-    new = not path.exists()
-    with open(path, "a", newline="") as f:
-        w = csv.writer(f)
-        if new:
-            w.writerow(["step", "return_mean", "return_std", "episodes", "wall_s"])
-        w.writerow([n, f"{mean:.3f}", f"{std:.3f}", episodes, f"{wall:.1f}"])
-
-
-def _trim_evals(work: Path, step: int) -> None:
-    """Evaluations logged after the checkpoint are redone by the resumed run."""
-    path = work / "evals.csv"
-    if not path.exists():
-        return
-    rows = list(csv.reader(path.read_text().splitlines()))
-    keep = [rows[0]] + [r for r in rows[1:] if int(r[0]) <= step]
-    path.write_text("\n".join(",".join(r) for r in keep) + "\n")

@@ -1,0 +1,99 @@
+"""Behaviour policies: `dtbench behavior train` and `select`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from dtbench.cli.common import app, check_seed, err, progress_bar, sub_app
+from dtbench.errors import UserError
+
+behavior_app = sub_app("Train the behaviour policies (SAC).")
+app.add_typer(behavior_app, name="behavior")
+
+
+@behavior_app.command("train")
+def behavior_train(
+    envs: list[str] = typer.Argument(
+        ...,
+        metavar="ENV",
+        help="hopper, halfcheetah, walker2d: one or more, trained together in one group",
+    ),
+    steps: int = typer.Option(None, help="total env steps [default: the recipe's 1,000,000]"),
+    seed: int = typer.Option(0, help="learner seed"),
+    work: Path = typer.Option(
+        None, help="training directory, one env only [default: $DTBENCH_HOME/behavior/ENV-seedS]"
+    ),
+    learner: str = typer.Option(
+        "dtbench", help="dtbench (batched lockstep SAC) or sb3 (Stable-Baselines3's SAC)"
+    ),
+    precision: str = typer.Option(
+        "auto", help="dtbench learner: bf16 hidden layers, fp32, or auto (bf16 on AMX/CUDA)"
+    ),
+    threads: int = typer.Option(1, help="torch threads"),
+) -> None:
+    """Train (or resume training) SAC behaviour learners; checkpoints let them survive a stop."""
+    from dataclasses import replace
+
+    from dtbench.behavior.recipe import SACRecipe
+    from dtbench.envs import get_env
+    from dtbench.paths import behavior_dir
+
+    check_seed(seed)
+    infos = [get_env(e) for e in envs]
+    if len({i.name for i in infos}) != len(infos):
+        raise UserError("each env may appear once in a group")
+    if steps is not None and steps < 1:
+        raise UserError("--steps must be >= 1")
+    if threads < 1:
+        raise UserError("--threads must be >= 1")
+    if learner not in ("dtbench", "sb3"):
+        raise UserError(f"--learner must be dtbench or sb3, got {learner!r}")
+    if precision not in ("auto", "bf16", "fp32"):
+        raise UserError(f"--precision must be auto, bf16 or fp32, got {precision!r}")
+    if work is not None and len(infos) > 1:
+        raise UserError("--work names one learner's directory: give one env with it")
+    if learner == "sb3" and len(infos) > 1:
+        raise UserError("--learner sb3 trains one env at a time")
+    works = [work] if work else [behavior_dir(i.name, seed) for i in infos]
+    recipe = replace(
+        SACRecipe(seed=seed, threads=threads), **({"total_steps": steps} if steps else {})
+    )
+    progress = progress_bar("eval return {task.fields[ret]:.0f}", "{task.fields[sps]:.0f} steps/s")
+    with progress:
+        if learner == "sb3":
+            from dtbench.behavior.sb3 import train_behavior
+
+            states = [train_behavior(infos[0], works[0], recipe, progress)]
+        else:
+            from dtbench.behavior.train import train_group
+
+            bf16 = None if precision == "auto" else precision == "bf16"
+            states = train_group(infos, works, recipe, progress, bf16=bf16)
+    for w, state in zip(works, states, strict=True):
+        err.print(f"{w}: {state['steps_done']} steps, {state['wall_s'] / 60:.1f} min")
+
+
+@behavior_app.command("select")
+def behavior_select(
+    env: str = typer.Argument(..., help="hopper, halfcheetah, walker2d"),
+    work: Path = typer.Option(
+        None, help="learner directory [default: $DTBENCH_HOME/behavior/ENV-seed0]"
+    ),
+    out_dir: Path = typer.Option(None, "--out", help="[default: datasets/policies/ENV]"),
+    episodes: int = typer.Option(20, help="fresh episodes to measure each candidate"),
+) -> None:
+    """Pick the expert and medium snapshots of a learner and write them with their card."""
+    from dtbench.behavior.levels import default_learner_dir
+    from dtbench.behavior.shipped import select_policies
+    from dtbench.envs import get_env
+
+    info = get_env(env)
+    card = select_policies(info, work or default_learner_dir(info), out_dir, episodes)
+    for name in ("expert", "medium"):
+        c = card[name]
+        err.print(
+            f"{name}: step {c['step']}, return {c['return_mean']:.0f} ± "
+            f"{c['return_std']:.0f} ({c['normalized']:.1f} normalized)"
+        )

@@ -1,0 +1,166 @@
+"""Studies: `dtbench study`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.console import Console
+
+from dtbench.cli.common import app, err, out
+from dtbench.errors import UserError
+
+
+def _cells_table(cells: dict[str, dict]):
+    from rich.table import Table
+
+    colors = {"done": "green", "failed": "red", "running": "yellow", "queued": "cyan"}
+    table = Table(title="study cells")
+    # the names say what a cell is: never cut them; the detail column wraps instead
+    table.add_column("cell", no_wrap=True, min_width=max(map(len, cells), default=4))
+    table.add_column("state", no_wrap=True)
+    table.add_column("train s", justify="right", no_wrap=True)
+    table.add_column("sweep s", justify="right", no_wrap=True)
+    table.add_column("detail")
+    for name, c in cells.items():
+        st = c.get("status", "pending")
+        done = st == "done"
+        table.add_row(
+            name,
+            f"[{colors.get(st, 'white')}]{st}[/]",
+            f"{c['train_s']:,.0f}" if done and "train_s" in c else "",
+            f"{c['sweep_s']:,.0f}" if done and "sweep_s" in c else "",
+            c.get("error", "") if st == "failed" else ("" if done else c.get("resumed", "")),
+        )
+    return table
+
+
+def _cell_logger():
+    """A study's `live` callback for a non-terminal stderr: a timestamped line per cell
+    that reaches done or failed."""
+    from dtbench.provenance import utc_now
+
+    seen: dict[str, str] | None = None
+
+    def log(cells: dict[str, dict]) -> None:
+        nonlocal seen
+        if seen is None:  # the state the study starts from: cells not run now keep theirs
+            seen = {name: c.get("status", "pending") for name, c in cells.items()}
+        skipped = [
+            name
+            for name, c in cells.items()
+            if c.get("status") == "done"
+            and seen.get(name) != "done"
+            and c.get("resumed") == "nothing to do"
+        ]
+        if skipped:  # found trained and swept: one line, not one per cell
+            which = skipped[0] if len(skipped) == 1 else f"{len(skipped)} cells"
+            err.print(f"{utc_now()} done {which}: trained and swept before, nothing to do")
+            seen.update(dict.fromkeys(skipped, "done"))
+        for name, c in cells.items():
+            st = c.get("status", "pending")
+            if st in ("done", "failed") and seen.get(name) != st:
+                if st == "done":
+                    times = ", ".join(
+                        f"{k} {c[k + '_s']:.0f} s" for k in ("train", "sweep") if c.get(k + "_s")
+                    )
+                    detail = f"{c.get('resumed', '')}" + (f" ({times})" if times else "")
+                else:
+                    detail = c.get("error", "")
+                err.print(f"{utc_now()} {st} {name}: {detail}", soft_wrap=True)
+            seen[name] = st
+
+    return log
+
+
+@app.command()
+def study(
+    name: str = typer.Argument(None, help="a shipped study (see --list) or a study .toml file"),
+    executor: str = typer.Option("local", help="local (processes on this machine) or ray"),
+    address: str = typer.Option(None, help="Ray cluster address [default: start a local Ray]"),
+    out_dir: Path = typer.Option(
+        None, "--out", "-o", help="study directory [default: studies/NAME]"
+    ),
+    list_: bool = typer.Option(False, "--list", help="list the shipped studies"),
+    env: list[str] = typer.Option(
+        None, help="run only this env's cells (repeatable); the others stay pending"
+    ),
+    workers: int = typer.Option(
+        None, help="cells at once (local executor) [default: cores / threads_per_cell]"
+    ),
+    status: bool = typer.Option(
+        False, "--status", help="show the study directory's state and exit (runs nothing)"
+    ),
+) -> None:
+    """Run a grid end to end: datasets, training, sweeps, report; resumable."""
+    from rich.live import Live
+
+    from dtbench.paths import default_study_dir
+    from dtbench.study.runner import run_study, select_cells, write_study_report
+    from dtbench.study.spec import load_study, shipped_studies
+    from dtbench.study.state import study_status
+
+    if list_:
+        for key, path in sorted(shipped_studies().items()):
+            s = load_study(str(path))
+            out.print(f"[bold]{key}[/] ({len(s.cells)} cells): {s.description}")
+        return
+    if name is None:
+        raise UserError("give a study name or file (dtbench study --list shows the shipped ones)")
+    if executor not in ("local", "ray"):
+        raise UserError(f"unknown executor '{executor}': local or ray")
+    if workers is not None and workers < 1:
+        raise UserError(f"--workers must be >= 1, got {workers}")
+    s = load_study(name)
+    chosen = {c.name for c in select_cells(s, env)}
+    target = out_dir or default_study_dir(s.name)
+    if status:
+        st = study_status(target)
+        # a file or pipe gets the table at its natural width, not cut to 80 columns
+        (out if out.is_terminal else Console(width=240)).print(_cells_table(st["cells"]))
+        counts = ", ".join(f"{v} {k}" for k, v in sorted(st["counts"].items()))
+        lines = [f"{st['name']} in {target}: {counts}"]
+        lines += [
+            f"dataset {key}: {d['transitions']:,} transitions, collected in {d['collect_s']:.0f} s"
+            for key, d in st["datasets"].items()
+        ]
+        lines.append(
+            f"done cells: training {st['train_s'] / 3600:.2f} h, sweeps "
+            f"{st['sweep_s'] / 60:.1f} min (summed over cells)"
+        )
+        lines.append(
+            f"running now: {st['running']}"
+            if st["running"]
+            else "no study process runs here now; the same command without --status resumes it"
+        )
+        for line in lines:
+            out.print(line, soft_wrap=True)
+        return
+    part = f" ({len(chosen)} of them now)" if len(chosen) < len(s.cells) else ""
+    err.print(f"study {s.name}: {len(s.cells)} cells{part}, {len(s.datasets)} datasets -> {target}")
+    if err.is_terminal:
+        with Live(_cells_table({}), console=err, refresh_per_second=4, transient=False) as live:
+            cells = run_study(
+                s,
+                target,
+                executor,
+                address,
+                live=lambda c: live.update(_cells_table(c)),
+                envs=env,
+                workers=workers,
+            )
+    else:  # a log file: one line per cell that finishes or fails, as it happens
+        cells = run_study(
+            s, target, executor, address, live=_cell_logger(), envs=env, workers=workers
+        )
+    rep = write_study_report(s, target)
+    failed = [k for k, c in cells.items() if k in chosen and c.get("status") != "done"]
+    if rep is not None:
+        err.print(f"report: {rep / 'report.md'}")
+    for k in failed:
+        err.print(f"[red]failed[/] {k}: {cells[k].get('error')}")
+    done = sum(c.get("status") == "done" for c in cells.values())
+    n = len(chosen)
+    err.print(f"{n - len(failed)}/{n} cells done ({done}/{len(cells)} in the study)")
+    if failed:
+        raise typer.Exit(1)

@@ -1,0 +1,53 @@
+"""Device and precision choice, shared by training, evaluation, the behaviour learner and
+the benchmarks."""
+
+from __future__ import annotations
+
+import functools
+from contextlib import nullcontext
+from pathlib import Path
+
+import torch
+
+from dtbench.errors import UserError
+
+DEVICES = ("auto", "cpu", "cuda")
+
+
+def check_device_name(name: str, flag: str = "--device") -> str:
+    if name not in DEVICES:
+        raise UserError(f"{flag} must be auto, cpu or cuda, got {name!r}")
+    return name
+
+
+def pick_device(name: str) -> torch.device:
+    """auto: CUDA when available, else the CPU; cuda without a CUDA device is an error."""
+    check_device_name(name)
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise UserError("--device cuda was asked for but no CUDA device is available")
+    return torch.device(name)
+
+
+@functools.cache
+def cpu_has_amx() -> bool:
+    """AMX bf16 tiles (Linux: the `amx_bf16` CPU flag), where bf16 matmuls are ~8× fp32."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return any(line.startswith("flags") and " amx_bf16" in line for line in text.splitlines())
+
+
+def use_bf16(setting: str, device: torch.device) -> bool:
+    """auto: on CUDA with bf16 support, and on CPUs with AMX tiles."""
+    if setting != "auto":
+        return setting == "on"
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    return cpu_has_amx()
+
+
+def autocast(device: torch.device, enabled: bool):
+    return torch.autocast(device.type, dtype=torch.bfloat16) if enabled else nullcontext()

@@ -1,0 +1,130 @@
+"""One cell of a study: its job (what a worker is given), whether it is done, and running it."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from dtbench.errors import UserError
+from dtbench.study.spec import Cell, Study, cell_config
+
+
+@dataclass(frozen=True)
+class Job:
+    """Everything a worker needs to run one cell (it crosses processes: plain data)."""
+
+    cell: str
+    run: str
+    dataset: str
+    config: dict[str, Any]  # the resolved TrainConfig, as a dict
+    targets: str | None
+    episodes: int
+    max_steps: int | None
+    threads: int
+
+
+def cell_job(study: Study, cell: Cell, dataset: Path, run: Path) -> Job:
+    """The job of one cell: its resolved config, its dataset and run directory."""
+    cfg = cell_config(study, cell)
+    return Job(
+        cell=cell.name,
+        run=str(run),
+        dataset=str(dataset),
+        config=cfg.to_dict(),
+        targets=study.targets,
+        episodes=study.episodes,
+        max_steps=study.max_steps,
+        threads=study.threads_per_cell,
+    )
+
+
+def _train_s(run: Path) -> float:
+    """Training seconds of a run over all its sessions (not this session's wall time, which
+    is near 0 for a run trained before and short for one resumed near its end)."""
+    from dtbench.train.rundir import read_metrics, training_seconds
+
+    return round(training_seconds(read_metrics(run)), 1)
+
+
+def finished_cell(job: Job) -> dict[str, Any] | None:
+    """The cell's "done" state when its run is trained (with the cell's config) and swept;
+    None when there is work left. Cheap: reads run.json only, no weights."""
+    from dtbench.train.config import TrainConfig
+    from dtbench.train.rundir import WEIGHTS, read_run
+
+    run = Path(job.run)
+    if not ((run / "sweep" / "sweep.json").is_file() and (run / WEIGHTS).is_file()):
+        return None
+    try:
+        meta = read_run(run)
+    except UserError:
+        return None
+    if meta.get("status") != "finished" or TrainConfig.from_dict(meta["config"]) != (
+        TrainConfig.from_dict(job.config)
+    ):
+        return None
+    done = {"status": "done", "resumed": "nothing to do", "train_s": _train_s(run)}
+    try:  # the sweep's own wall time: a study stopped before it recorded it still shows it
+        wall = json.loads((run / "sweep" / "sweep.json").read_text())["protocol"]["wall_s"]
+        done["sweep_s"] = round(float(wall), 1)
+    except (ValueError, KeyError, TypeError):
+        pass
+    return done
+
+
+def run_cell(job: Job) -> dict[str, Any]:
+    """Train (or resume) and sweep one cell. Never raises: failures come back as data."""
+    import torch
+
+    from dtbench.evaluate.sweep import run_sweep
+    from dtbench.evaluate.sweepdir import write_sweep
+    from dtbench.train.config import TrainConfig
+    from dtbench.train.rundir import WEIGHTS, read_run
+    from dtbench.train.trainer import resume_run, start_run
+
+    t0 = time.perf_counter()
+    run = Path(job.run)
+    try:
+        torch.set_num_threads(job.threads)
+        cfg = TrainConfig.from_dict(job.config)
+        done = finished_cell(job)
+        if done is not None:
+            return {**done, "wall_s": time.perf_counter() - t0}
+        if (run / "run.json").is_file():
+            meta = read_run(run)
+            if TrainConfig.from_dict(meta["config"]) != cfg:
+                raise UserError(f"{run} holds a run with another config than the study's cell")
+            if meta.get("status") == "finished" and (run / WEIGHTS).is_file():
+                tr, how = None, "trained before"  # only the sweep is missing
+            else:
+                opened = resume_run(run, Path(job.dataset))
+                tr = opened[0] if opened else None
+                how = f"resumed at step {tr.step}" if tr else "trained before"
+        else:
+            if run.exists():
+                shutil.rmtree(run)  # a directory without run.json holds nothing to resume
+            tr, _ = start_run(Path(job.dataset), cfg, run)
+            how = "trained from scratch"
+        if tr is not None:
+            tr.finish(tr.train())
+        t1 = time.perf_counter()
+        s = run_sweep(run, job.targets, job.episodes, max_steps=job.max_steps)
+        write_sweep(s, run / "sweep", force=True)
+        t2 = time.perf_counter()
+        return {
+            "status": "done",
+            "resumed": how,
+            "wall_s": t2 - t0,
+            "train_s": _train_s(run),
+            "sweep_s": round(t2 - t1, 1),
+        }
+    except UserError as e:
+        return {"status": "failed", "error": str(e), "wall_s": time.perf_counter() - t0}
+    except Exception as e:  # a bug in a cell must not stop the other cells
+        tb = traceback.format_exception_only(type(e), e)[-1].strip()
+        return {"status": "failed", "error": tb, "wall_s": time.perf_counter() - t0}

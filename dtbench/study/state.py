@@ -1,0 +1,120 @@
+"""A study directory's state: study.json, the lock that keeps a second study out, status."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from dtbench.errors import UserError
+from dtbench.fsutil import read_json, write_json
+from dtbench.provenance import utc_now
+from dtbench.study.spec import Study
+
+STATE = "study.json"
+
+
+class StateFile:
+    """study.json. The cells to run now start as pending; the others keep their state."""
+
+    def __init__(self, out: Path, study: Study, now: set[str] | None = None) -> None:
+        self.path = out / STATE
+        doc = read_json(self.path) if self.path.exists() else {}
+        old = doc.get("cells", {})
+        self.datasets: dict[str, dict] = doc.get("datasets", {})
+        self.cells: dict[str, dict] = {}
+        for c in study.cells:
+            before = old.get(c.name, {})
+            if now is None or c.name in now:
+                before = {k: v for k, v in before.items() if k != "status"}
+            self.cells[c.name] = {"status": "pending", **before}
+        self.study = study
+        self.write()
+
+    def update(self, name: str, **kw) -> None:
+        self.cells[name].update(kw, updated_at=utc_now())
+        self.write()
+
+    def dataset(self, key: str, **kw) -> None:
+        self.datasets[key] = kw
+        self.write()
+
+    def write(self) -> None:
+        write_json(
+            self.path,
+            {
+                "name": self.study.name,
+                "source": self.study.source,
+                "datasets": self.datasets,
+                "cells": self.cells,
+            },
+        )
+
+
+LOCK = ".study.lock"
+
+
+def lock_study(out: Path):
+    """An exclusive lock on the study directory: two studies writing the same cells and
+    study.json would corrupt both. The OS drops it when the process dies, even by SIGKILL."""
+    import fcntl
+
+    f = open(out / LOCK, "a+")  # noqa: SIM115 (held open for the whole study)
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        who = f.read().strip() or "another process"
+        f.close()
+        raise UserError(
+            f"{out} is in use by another study ({who}); wait for it or stop it"
+        ) from None
+    f.seek(0)
+    f.truncate()
+    f.write(f"pid {os.getpid()}, started {utc_now()}")
+    f.flush()
+    return f
+
+
+def lock_holder(out: Path) -> str | None:
+    """Who holds the study directory's lock ("pid N, started T"), or None when no study runs."""
+    import fcntl
+
+    path = out / LOCK
+    if not path.is_file():
+        return None
+    with open(path) as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return f.read().strip() or "another process"
+    return None
+
+
+def study_status(out: Path) -> dict[str, Any]:
+    """A study directory's state as study.json has it, with totals and whether a study
+    process runs there now (a dead run's running/queued cells will resume when started)."""
+    path = out / STATE
+    if not path.is_file():
+        raise UserError(f"no study in {out} (it has no {STATE})")
+    doc = read_json(path)
+    cells = doc.get("cells", {})
+    for name, c in cells.items():  # a cell the pool is on shows as queued: read its run
+        metrics = out / "runs" / name / "metrics.csv"
+        if c.get("status") != "done" and metrics.is_file():
+            lines = metrics.read_text().strip().splitlines()
+            if len(lines) > 1:
+                c["resumed"] = f"trained to step {lines[-1].split(',')[0]}"
+    counts: dict[str, int] = {}
+    for c in cells.values():
+        counts[c.get("status", "pending")] = counts.get(c.get("status", "pending"), 0) + 1
+    done = [c for c in cells.values() if c.get("status") == "done"]
+    return {
+        "name": doc.get("name"),
+        "running": lock_holder(out),
+        "counts": counts,
+        "cells": cells,
+        "datasets": doc.get("datasets", {}),
+        "train_s": sum(c.get("train_s", 0.0) for c in done),
+        "sweep_s": sum(c.get("sweep_s", 0.0) for c in done),
+    }
