@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from dtbench.analysis.boundary import analyze_curve
+from dtbench.analysis.boundary import TOLERANCE, analyze_curve
 
 TARGETS = np.linspace(0, 120, 13)  # normalized = raw with ref_min 0, ref_max 100
 
@@ -19,8 +19,10 @@ def curve(fn, noise=2.0, seeds=3, episodes=5, seed=0):
     return pd.DataFrame(rows, columns=["seed", "target", "return"])
 
 
-def analyze(df, best=100.0):
-    return analyze_curve(df, ref_min=0.0, ref_max=100.0, dataset_best=best, n_boot=100)
+def analyze(df, best=100.0, mean=40.0):
+    return analyze_curve(
+        df, ref_min=0.0, ref_max=100.0, dataset_best=best, dataset_mean=mean, n_boot=100
+    )
 
 
 def test_linear_curve_follows():
@@ -62,8 +64,54 @@ def test_flat_curve_ignores_the_target():
 
 
 def test_barely_reacting_curve_ignores_the_target():
-    b = analyze(curve(lambda t: 40.0 + 0.03 * t, noise=1.0))
+    b = analyze(curve(lambda t: 40.0 + 0.03 * t, noise=1.0))  # rises 3.6 < 5 points
     assert b.classification == "ignores"
+    assert -TOLERANCE < b.rise_ci_low < b.rise < b.rise_ci_high < TOLERANCE
+
+
+def test_a_small_but_real_rise_is_not_ignores():
+    """DDT on hopper-medium rose from 27 to 39 (Spearman 0.98): the old rule (rise < 10% of
+    the target range) called it "ignores"; a rise whose CI excludes the tolerance follows."""
+    b = analyze(curve(lambda t: 27.0 + 0.1 * t, noise=4.0), best=45.0, mean=35.0)
+    assert b.rise_ci_low > TOLERANCE
+    assert b.classification == "follows"
+
+
+def test_narrow_data_cannot_tell_ignores():
+    """The dataset's best is 3 points above its mean (< the tolerance): a flat curve is what
+    any model that stays inside the data would show, so the report cannot tell."""
+    b = analyze(curve(lambda t: 40.0, noise=1.0), best=43.0, mean=40.0)
+    assert b.classification == "cannot tell"
+    assert b.data_spread == pytest.approx(3.0)
+
+
+def test_a_noisy_flat_curve_cannot_tell():
+    """Too noisy for the equivalence test: the rise's CI is wider than ±5 and covers 0."""
+    b = analyze(curve(lambda t: 40.0, noise=60.0, seeds=2, episodes=3))
+    assert b.rise_ci_low < -TOLERANCE or b.rise_ci_high > TOLERANCE
+    assert b.rise_ci_low < 0 < b.rise_ci_high
+    assert b.classification == "cannot tell"
+
+
+def test_a_falling_curve_is_erratic_not_follows():
+    b = analyze(curve(lambda t: 80.0 - 0.5 * t, noise=2.0))
+    assert b.rise_ci_high < 0 and b.classification == "erratic"
+
+
+@pytest.mark.parametrize("n_targets, episodes", [(4, 5), (13, 2)])
+def test_too_small_a_sweep_gets_no_class(n_targets, episodes):
+    rows = [
+        (
+            s,
+            t,
+            t,
+        )
+        for s in range(2)
+        for t in np.linspace(0, 120, n_targets)
+        for _ in range(episodes)
+    ]
+    b = analyze(pd.DataFrame(rows, columns=["seed", "target", "return"]))
+    assert b.classification == "too few points"
 
 
 def test_noisy_curve_is_erratic():

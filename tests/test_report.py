@@ -80,7 +80,8 @@ def test_report_finds_boundaries_and_writes_every_artifact(tmp_path):
     assert me.loc["bc K=20", "classification"] == "ignores"
     assert b.loc["ddt K=20", "classification"] == "follows"
     s = r.scores.set_index("label")
-    assert s.loc["dt K=20", "seeds"] == 3 and s.loc["dt K=20", "score_target"] == 3600.0
+    assert s.loc["dt K=20", "seeds"] == 3 and s.loc["dt K=20", "score_target_raw"] == 3600.0
+    assert s.loc["dt K=20", "score_at"] == "paper" and s.loc["dt K=20", "at_paper_low"] is None
     assert np.isfinite(s.loc["dt K=20", "score_ci_low"])
     # comparisons: only models on the same dataset, the newer/longer-context one as A
     cmp = r.comparisons
@@ -88,14 +89,16 @@ def test_report_finds_boundaries_and_writes_every_artifact(tmp_path):
     row = cmp.iloc[0]
     assert (row.dataset, row.a, row.b) == ("hopper-medium-expert", "dt K=20", "bc K=20")
     truth = float(HOPPER.normalize(np.array([1800.0]))[0] - HOPPER.normalize(np.array([1200.0]))[0])
-    assert abs(row["diff"] - truth) < 3 and row.diff_ci_low < truth < row.diff_ci_high
+    assert abs(row["diff"] - truth) < 3 and row.ci_low < truth < row.ci_high
+    assert row.paired and row.pairs == 5 and (row.seeds_a, row.seeds_b) == (3, 3)
+    assert "paired by (target, reset seed)" in row.method
     xa = s.loc["dt K=20"]
-    from scipy import stats as st
-
-    dt_seeds = r.curves[[c.label for c in r.curves].index("dt K=20")].score_per_seed()
-    bc_seeds = r.curves[[c.label for c in r.curves].index("bc K=20")].score_per_seed()
-    assert row.welch_p == pytest.approx(st.ttest_ind(dt_seeds, bc_seeds, equal_var=False).pvalue)
     assert row.score_a == pytest.approx(xa.score_mean)
+    # dt's unconditioned twin is bc (same network): dt − bc at each of the 10 targets
+    tw = r.twins
+    assert len(tw) == 10 and set(tw.label) == {"dt K=20"} and set(tw.twin) == {"bc K=20"}
+    low = tw.iloc[0]  # target 0: dt follows to ~0, bc plays its 1,200 anyway
+    assert low["diff"] < -20 and low.ci_high < 0
     assert row.relative_diff == pytest.approx(row["diff"] / row.score_b)
     out = write_report(r, tmp_path / "rep")
     for f in (
@@ -106,12 +109,17 @@ def test_report_finds_boundaries_and_writes_every_artifact(tmp_path):
         "tables/ablations.csv",
         "tables/boundaries.csv",
         "tables/cost.csv",
+        "tables/twins.csv",
+        "tables/aggregates.csv",
+        "tables/improvement.csv",
         "figures/response.png",
         "figures/response.svg",
     ):
         assert (out / f).is_file(), f
     md = (out / "report.md").read_text()
-    assert "## Protocol" in md and "saturates" in md and "3600" in md
+    assert "## Protocol" in md and "saturates" in md and "111.2" in md
+    assert "*Empty: fewer than two datasets that every model has.*" in md
+    assert "nan" not in md.lower().replace("nanmean", "")
 
 
 class _Tags(html.parser.HTMLParser):
@@ -352,3 +360,66 @@ def test_seed_study_rtg_response_probe_moves_with_the_return_only_where_the_mode
     shutil.copytree(smoke_runs["dt"], tmp_path / "dt-unswept")
     assert probe.runs_on(tmp_path, "hopper-random") == [loud]
     assert probe.runs_on(tmp_path, "hopper-medium") == []
+
+
+def test_cells_are_whole_configs_and_labels_say_what_differs(cli, hopper_random, tmp_path):
+    """A width-64 bc and a %BC (top 10%) bc are cells of their own beside plain bc, each
+    labelled by what differs; the headline can be moved with --score-at."""
+    runs = tmp_path / "runs"
+    for name, extra in (("plain", []), ("wide", ["--width", 64]), ("top", ["--top-percent", 10])):
+        r = cli(
+            "train",
+            hopper_random,
+            "--model",
+            "bc",
+            "--preset",
+            "smoke",
+            "--steps",
+            4,
+            "--out",
+            runs / name,
+            *extra,
+        )
+        assert r.code == 0, r.err
+        r = cli(
+            "sweep-rtg", runs / name, "--targets", "0:120:5", "--episodes", 3, "--max-steps", 10
+        )
+        assert r.code == 0, r.err
+    r = cli("report", runs, "--out", tmp_path / "rep", "--bootstrap", 20)
+    assert r.code == 0, r.err
+    scores = pd.read_csv(tmp_path / "rep" / "tables" / "scores.csv")
+    assert sorted(scores.label) == ["bc K=5", "bc K=5 (top%=10)", "bc K=5 (width=64)"]
+    assert (scores.seeds == 1).all()
+    html_text = (tmp_path / "rep" / "report.html").read_text()
+    assert "<div class='scroll'>" in html_text and ">nan<" not in html_text
+    assert "Empty: no bc run with the same network" in html_text
+    r = cli("report", runs, "--out", tmp_path / "rep2", "--score-at", "60")
+    assert r.code == 0, r.err
+    assert set(pd.read_csv(tmp_path / "rep2" / "tables" / "scores.csv").score_target) == {60.0}
+    r = cli("report", runs, "--out", tmp_path / "rep3", "--score-at", "55")
+    assert r.code == 2 and "not swept" in r.err and "0.0, 30.0, 60.0, 90.0, 120.0" in r.err
+    r = cli("report", runs, "--out", tmp_path / "rep3", "--score-at", "paper")
+    assert r.code == 2 and "not swept" in r.err
+    assert not (tmp_path / "rep3").exists()
+
+
+def test_aggregates_across_datasets_with_rliable(tmp_path):
+    for level in ("medium", "medium-replay", "medium-expert"):
+        for s in range(3):
+            synthetic_sweep(
+                tmp_path / "in" / f"{level}-dt-{s}", "dt", s, lambda t: min(t, 2000), level=level
+            )
+            synthetic_sweep(
+                tmp_path / "in" / f"{level}-bc-{s}", "bc", s, lambda t: 900.0, level=level
+            )
+    r = build([tmp_path / "in"], n_boot=20)
+    agg = r.aggregates.set_index(["model", "metric"])
+    assert (agg["tasks"] == 3).all() and (agg["runs_per_task"] == 3).all()
+    dt_iqm = agg.loc[("dt K=20", "IQM")]
+    assert dt_iqm.ci_low <= dt_iqm.value <= dt_iqm.ci_high
+    assert agg.loc[("dt K=20", "mean"), "value"] > agg.loc[("bc K=20", "mean"), "value"]
+    imp = r.improvement.set_index(["a", "b"])
+    assert imp.loc[("dt K=20", "bc K=20"), "p_improvement"] == pytest.approx(1.0)
+    out = write_report(r, tmp_path / "rep")
+    assert (out / "figures" / "profiles.png").is_file()
+    assert "Aggregates across datasets" in (out / "report.md").read_text()

@@ -21,7 +21,7 @@ def test_parse_targets():
     )
     default = parse_targets(None, HOPPER, 100.0, 1000.0)
     assert default[0] == 100.0 and 1200.0 in default
-    assert {1800.0, 3600.0} <= set(default) and len(default) == 12
+    assert {1000.0, 1800.0, 3600.0} <= set(default) and len(default) == 13
     for bad in ("0:1", "a,b", "0:1:0", "0:1:2.5", "raw:", "3600,1800"):
         with pytest.raises(UserError, match="--targets"):
             parse_targets(bad, HOPPER, 0, 1)

@@ -9,16 +9,24 @@ Four shapes are fitted by least squares to the per-episode returns:
     linear  y = a + b·x
     hinge   y = a + b·min(x, g)          rises, then stops at g (a plateau)
     step    y = c₁ if x < g else c₂      jumps at g, flat on both sides
-and the one with the lowest BIC is kept. The curve is then classified:
+and the one with the lowest BIC is kept. Every curve is also tested against the null "the
+target changes nothing": its rise (the least-squares slope of the target means times the
+tested range, in normalized points) gets a 95% CI from a hierarchical bootstrap (training
+seeds resampled, then episodes within each (seed, target)). The curve is then classified:
+    too few points  fewer than MIN_TARGETS targets or MIN_EPISODES episodes a target;
     erratic    the best shape leaves most of the between-target variation unexplained
                (R² of the target means < 0.6) although that variation is real (lack-of-fit
-               F-test, p < 0.01);
-    ignores    the best shape is flat, or it rises by less than 10% of the tested target
-               range;
-    saturates  hinge or step with its breakpoint g* inside the tested range;
-    follows    otherwise (linear, or a breakpoint at the end of the range).
-g* gets a 95% CI from a hierarchical bootstrap: training seeds are resampled, then episodes
-within each (seed, target); the chosen shape is refitted on each resample.
+               F-test, p < 0.01), or the rise is significantly negative;
+    ignores    the rise's CI lies inside ±TOLERANCE (an equivalence test: the target is
+               shown to change the return by less than TOLERANCE points);
+    cannot tell  the rise's CI lies inside ±TOLERANCE but the dataset's best episode is
+               within TOLERANCE of its mean (no model could show a larger rise inside the
+               data), or the CI neither excludes 0 nor lies inside the tolerance (too noisy);
+    saturates  the rise is significant (CI above 0) and the best shape is a hinge or step
+               with its breakpoint g* inside the tested range;
+    follows    the rise is significant, otherwise.
+g* gets a 95% CI from the same hierarchical bootstrap; the chosen shape is refitted on each
+resample.
 """
 
 from __future__ import annotations
@@ -35,7 +43,9 @@ SHAPES = ("flat", "linear", "hinge", "step")
 N_PARAMS = {"flat": 1, "linear": 2, "hinge": 3, "step": 3}
 R2_ERRATIC = 0.6
 LOF_P = 0.01
-MIN_RISE = 0.10  # of the tested target range
+TOLERANCE = 5.0  # normalized points over the tested range: a smaller rise is "no effect"
+MIN_TARGETS = 5  # fewer targets cannot separate a flat, a linear and a hinged curve
+MIN_EPISODES = 3  # episodes a target, for the within-target spread the tests need
 CONTROL_SLOPE = 0.25  # local slope (achieved per target) that still counts as controllable
 GRID = 200  # candidate breakpoints for the hinge
 
@@ -133,7 +143,10 @@ class Boundary:
     tracking_error: float  # mean |achieved − target| over targets (vs the oracle)
     r2: float  # of the best shape, on the target means
     lack_of_fit_p: float
-    rise: float  # fitted rise over the tested range, as a fraction of that range
+    rise: float  # rise over the tested range: OLS slope of the target means × the range
+    rise_ci_low: float | None  # 95% hierarchical-bootstrap CI of the rise
+    rise_ci_high: float | None
+    data_spread: float  # the dataset's best episode − its mean (normalized)
     n_targets: int
     n_episodes: int
     n_seeds: int
@@ -143,7 +156,17 @@ class Boundary:
         return asdict(self)
 
 
-def _classify(best: Fit, fits: dict[str, Fit], x: np.ndarray, y: np.ndarray):
+def _rise(x: np.ndarray, y: np.ndarray) -> float:
+    """Least-squares slope of the target means times the tested range (normalized points)."""
+    xs = np.unique(x)
+    if len(xs) < 2:
+        return 0.0
+    means = np.array([y[x == v].mean() for v in xs])
+    return float(np.polyfit(xs, means, 1)[0] * (xs[-1] - xs[0]))
+
+
+def _shape_stats(best: Fit, x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """R² of the kept shape on the target means, and the lack-of-fit p."""
     xs = np.unique(x)
     means = np.array([y[x == v].mean() for v in xs])
     counts = np.array([(x == v).sum() for v in xs])
@@ -158,25 +181,32 @@ def _classify(best: Fit, fits: dict[str, Fit], x: np.ndarray, y: np.ndarray):
     else:
         p_lof = 1.0 if ss_lof <= 1e-9 * max(ss_between, 1.0) else 0.0
     r2 = 1.0 - ss_lof / ss_between if ss_between > 0 else 1.0
-    span = xs[-1] - xs[0]
-    rise = float((pred.max() - pred.min()) / span) if span > 0 else 0.0
+    return r2, p_lof
+
+
+def classify(
+    best: Fit, xs: np.ndarray, r2: float, p_lof: float, rise_ci: tuple, data_spread: float
+) -> str:
+    """The class of a curve from its kept shape and its rise's CI (module docstring)."""
+    lo, hi = rise_ci
     if best.shape != "flat" and r2 < R2_ERRATIC and p_lof < LOF_P:
-        cls = "erratic"
-    elif best.shape == "flat" or rise < MIN_RISE:
-        cls = "ignores"
-    elif (
+        return "erratic"
+    if lo > -TOLERANCE and hi < TOLERANCE:
+        return "ignores" if data_spread >= TOLERANCE else "cannot tell"
+    if hi < 0:
+        return "erratic"  # achieved falls as the target rises
+    if lo <= 0:
+        return "cannot tell"
+    interior = (
         best.shape in ("hinge", "step")
         and best.params["g"] < xs[-1] - 1e-9
         and (best.shape == "step" or best.params["g"] > xs[0] + 1e-9)
-    ):
-        cls = "saturates"
-    else:
-        cls = "follows"
-    return cls, r2, p_lof, rise
+    )
+    return "saturates" if interior else "follows"
 
 
 def _controllable(best: Fit, cls: str, xs: np.ndarray) -> tuple[float | None, float | None]:
-    if cls in ("ignores", "erratic"):
+    if cls not in ("follows", "saturates"):
         return None, None
     if best.shape == "linear":
         return (float(xs[0]), float(xs[-1])) if best.params["b"] >= CONTROL_SLOPE else (None, None)
@@ -187,15 +217,28 @@ def _controllable(best: Fit, cls: str, xs: np.ndarray) -> tuple[float | None, fl
     return None, None  # a step: two levels, no range over which the target steers the return
 
 
-def _resample(df: pd.DataFrame, rng: np.random.Generator) -> pd.DataFrame:
-    seeds = df["seed"].unique()
-    picked = rng.choice(seeds, size=len(seeds), replace=True)
-    parts = []
-    for s in picked:
-        sub = df[df["seed"] == s]
-        for _, grp in sub.groupby("x"):
-            parts.append(grp.iloc[rng.integers(len(grp), size=len(grp))])
-    return pd.concat(parts)
+class _Resampler:
+    """Hierarchical bootstrap draws: training seeds with replacement, then episodes with
+    replacement within each (seed, target). Returns (x, y) arrays."""
+
+    def __init__(self, df: pd.DataFrame) -> None:
+        self.x, self.y = df["x"].to_numpy(), df["y"].to_numpy()
+        groups = df.reset_index(drop=True).groupby(["seed", "x"]).indices
+        self.by_seed: dict = {}  # seed -> one array of row positions per target
+        for (s, _), rows in sorted(groups.items()):
+            self.by_seed.setdefault(s, []).append(rows)
+        self.seeds = list(self.by_seed)
+
+    def draw(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        picked = rng.integers(len(self.seeds), size=len(self.seeds))
+        idx = np.concatenate(
+            [
+                g[rng.integers(len(g), size=len(g))]
+                for k in picked
+                for g in self.by_seed[self.seeds[k]]
+            ]
+        )
+        return self.x[idx], self.y[idx]
 
 
 def analyze_curve(
@@ -203,6 +246,7 @@ def analyze_curve(
     ref_min: float,
     ref_max: float,
     dataset_best: float,
+    dataset_mean: float,
     n_boot: int = 300,
     seed: int = 0,
 ) -> Boundary:
@@ -216,9 +260,21 @@ def analyze_curve(
         }
     )
     x, y = df["x"].to_numpy(), df["y"].to_numpy()
-    best, fits = best_fit(x, y)
-    cls, r2, p_lof, rise = _classify(best, fits, x, y)
+    best, _ = best_fit(x, y)
+    r2, p_lof = _shape_stats(best, x, y)
     xs = np.unique(x)
+    per_target = df.groupby(["seed", "x"]).size()  # episodes of each sweep at each target
+    spread = (dataset_best - dataset_mean) * norm
+    rise = _rise(x, y)
+    rng = np.random.default_rng(seed)
+    draws = _Resampler(df)
+    resamples = [draws.draw(rng) for _ in range(n_boot)]
+    rises = [_rise(rx, ry) for rx, ry in resamples]
+    rise_ci = tuple(float(v) for v in np.percentile(rises, [2.5, 97.5])) if rises else (0, 0)
+    if len(xs) < MIN_TARGETS or per_target.min() < MIN_EPISODES:
+        cls = "too few points"
+    else:
+        cls = classify(best, xs, r2, p_lof, rise_ci, spread)
     means = np.array([y[x == v].mean() for v in xs])
     slope = float(np.polyfit(xs, means, 1)[0]) if len(xs) > 1 else float("nan")
     s_lo = s_hi = None
@@ -236,11 +292,7 @@ def analyze_curve(
     g = ci_lo = ci_hi = None
     if cls == "saturates":
         g = best.params["g"]
-        rng = np.random.default_rng(seed)
-        gs = []
-        for _ in range(n_boot):
-            r = _resample(df, rng)
-            gs.append(fit_shape(best.shape, r["x"].to_numpy(), r["y"].to_numpy()).params["g"])
+        gs = [fit_shape(best.shape, rx, ry).params["g"] for rx, ry in resamples]
         ci_lo, ci_hi = (float(v) for v in np.percentile(gs, [2.5, 97.5]))
     lo, hi = _controllable(best, cls, xs)
     g_raw = None if g is None else g / norm + ref_min
@@ -264,8 +316,11 @@ def analyze_curve(
         r2=float(r2),
         lack_of_fit_p=p_lof,
         rise=rise,
+        rise_ci_low=rise_ci[0] if n_boot else None,
+        rise_ci_high=rise_ci[1] if n_boot else None,
+        data_spread=float(spread),
         n_targets=len(xs),
         n_episodes=len(df),
         n_seeds=int(df["seed"].nunique()),
-        bootstrap_resamples=n_boot if cls == "saturates" else 0,
+        bootstrap_resamples=n_boot,
     )

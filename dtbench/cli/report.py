@@ -17,6 +17,12 @@ def report(
     ),
     out_dir: Path = typer.Option(Path("report"), "--out", "-o", help="report directory"),
     bootstrap: int = typer.Option(300, help="bootstrap resamples for each boundary's CI"),
+    score_at: str = typer.Option(
+        None,
+        help="the headline score's target: paper (the DT paper's high target), paper-low, "
+        "data-best, best (chosen after the fact), or a target (normalized, or raw:N) "
+        "[default: paper when swept, else the highest target]",
+    ),
     force: bool = typer.Option(False, "--force", help="replace an existing report directory"),
 ) -> None:
     """Boundaries, comparison tables and plots: report.md, report.html, tables/, figures/."""
@@ -26,7 +32,7 @@ def report(
     check_out_path(out_dir, force)
     if bootstrap < 10:
         raise UserError("--bootstrap must be >= 10")
-    r = build(list(inputs), n_boot=bootstrap)
+    r = build(list(inputs), n_boot=bootstrap, score_at=score_at)
     write_report(r, out_dir, force=force)
     for path, why in r.skipped:
         err.print(f"skipped {path}: {why}")

@@ -4,7 +4,8 @@
 - `a,b,c`: normalized scores, e.g. `50,100`;
 - `raw:...`: the same forms in raw returns, e.g. `raw:3600,1800` or `raw:0:3600:7`;
 - None: the default grid, `DEFAULT_GRID` returns from the dataset's lowest to 1.2× its
-  highest episode return, plus the DT paper's targets for the env.
+  highest episode return, plus its highest return itself and the DT paper's targets for the
+  env (the report's declared score points).
 
 A target far outside [random, 2 × expert] (normalized −50 to 250) is refused: it is almost
 always a raw return written without `raw:`, or a fraction written for a percentage.
@@ -68,7 +69,8 @@ def parse_targets(spec: str | None, env: EnvInfo, data_min: float, data_max: flo
 
     if spec is None:
         grid = np.linspace(data_min, 1.2 * data_max, DEFAULT_GRID)
-        return np.unique(np.round(np.concatenate([grid, env.dt_targets]), 6))
+        extra = [data_max, *env.dt_targets]  # the report's declared score points
+        return np.unique(np.round(np.concatenate([grid, extra]), 6))
     check_spec(spec)
     body = spec.strip()
     raw = body.startswith("raw:")

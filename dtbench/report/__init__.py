@@ -12,16 +12,17 @@ import pandas as pd
 
 from dtbench.fsutil import atomic_path, check_out_path
 from dtbench.provenance import command_line, utc_now
+from dtbench.report.cells import Curve, build_curves
 from dtbench.report.inputs import collect_inputs
 from dtbench.report.plots import context_figure, loss_figure, response_figure
 from dtbench.report.tables import (
-    Curve,
     ablation_table,
+    aggregate_inputs,
     boundaries_table,
-    build_curves,
     comparison_table,
     cost_table,
     scores_table,
+    twins_table,
 )
 
 
@@ -31,22 +32,32 @@ class Report:
     scores: pd.DataFrame
     ablations: pd.DataFrame
     boundaries: pd.DataFrame
+    twins: pd.DataFrame
     cost: pd.DataFrame
     comparisons: pd.DataFrame
+    aggregates: pd.DataFrame
+    improvement: pd.DataFrame
+    aggregate_scores: dict  # label -> (runs × datasets), what rliable saw
     skipped: list[tuple[str, str]]
     protocol: list[str]
     by_label: dict  # (dataset, label) -> Boundary, for the figures
 
 
 def _fmt(v, nd=1) -> str:
-    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+    if v is None or (isinstance(v, float | np.floating) and not np.isfinite(v)):
         return "–"
+    if isinstance(v, bool | np.bool_):
+        return "yes" if v else "no"
     if isinstance(v, float | np.floating):
         return f"{v:,.{nd}f}"
+    if isinstance(v, str) and v.lower() == "nan":
+        return "–"
     return str(v)
 
 
-def _protocol(curves: list[Curve]) -> list[str]:
+def _protocol(curves: list[Curve], score_at: str | None, agg_notes: list[str]) -> list[str]:
+    from dtbench.analysis.boundary import MIN_EPISODES, MIN_TARGETS, TOLERANCE
+
     ps = [it.p for c in curves for it in c.items]
     seeds = sorted({p["train_seed"] for p in ps})
     eps = sorted({p["episodes_per_target"] for p in ps})
@@ -58,9 +69,16 @@ def _protocol(curves: list[Curve]) -> list[str]:
         f"{get.env_id} {get.ref_min:.1f} / {get.ref_max:.1f}"
         for get in sorted({c.env for c in curves}, key=lambda e: e.env_id)
     )
+    headline = (
+        "the DT paper's high target for the env (hopper 3600, halfcheetah 12000, walker2d "
+        "5000) when swept, else the highest target"
+        if score_at is None
+        else f"--score-at {score_at}"
+    )
     return [
-        f"Envs: {', '.join(envs)}. Training seeds: {', '.join(map(str, seeds))} "
-        "(results pool these seeds).",
+        f"Envs: {', '.join(envs)}. Training seeds: {', '.join(map(str, seeds))}. A cell is one "
+        "whole training config (run.json, less the seed): runs pool only when nothing else "
+        "differs; labels name what differs between cells.",
         f"Each model is evaluated at {', '.join(map(str, n_t))} targets × "
         f"{', '.join(map(str, eps))} episodes; episode e of every target resets with seed "
         "0+e, so all models start from the same states.",
@@ -69,28 +87,47 @@ def _protocol(curves: list[Curve]) -> list[str]:
         f"Normalized scores use D4RL's references (random / expert return): {refs} "
         "(d4rl/infos.py, gym v2 envs). 'Of dataset best' rescales so that 100 = the best "
         "episode of the training dataset.",
-        "Score = normalized mean return at the DT paper's high target for the env (hopper "
-        "3600, halfcheetah 12000, walker2d 5000) when swept, else at the highest target; "
-        "mean ± std and a 95% t-interval across training seeds. 'Best target' is the best "
-        "per-target mean: optimistic, since the target is chosen on the evaluation itself.",
+        f"Headline score = normalized mean return at {headline}; mean ± std and a 95% "
+        "t-interval across training seeds. The scores table also gives the DT paper's two "
+        "targets, the target at the dataset's best return and the best target; the last is "
+        "selected after the fact on the evaluation itself (optimistic).",
+        f"Classes: a curve's rise over the targets gets a 95% hierarchical-bootstrap CI; "
+        f"'ignores' needs it inside ±{TOLERANCE:g} normalized points, 'cannot tell' when "
+        f"the data's best is within {TOLERANCE:g} of its mean or the CI is too wide; sweeps "
+        f"under {MIN_TARGETS} targets or {MIN_EPISODES} episodes a target get 'too few "
+        "points' (docs/methods.md).",
+        "Comparisons pair episodes by (target, reset seed) and bootstrap over training seeds, "
+        "then pairs; each row states its seeds, pairs and method.",
+        "Aggregates across datasets: rliable's stratified bootstrap (IQM, mean, median, "
+        "optimality gap below 100, probability of improvement)"
+        + (f"; {'; '.join(agg_notes)}" if agg_notes else "")
+        + ".",
     ]
 
 
-def build(paths: list[Path], n_boot: int = 300) -> Report:
+def build(paths: list[Path], n_boot: int = 300, score_at: str | None = None) -> Report:
+    from dtbench.analysis.aggregate import aggregate_table, improvement_table
+
     inputs = collect_inputs(paths)
     curves = build_curves(inputs)
-    scores = scores_table(curves)
+    scores = scores_table(curves, score_at)
     bounds, by_label = boundaries_table(curves, n_boot=n_boot)
     cost = cost_table(curves)
+    agg_scores, _, notes = aggregate_inputs(curves, score_at)
+    many = len(agg_scores) and next(iter(agg_scores.values())).shape[1] > 1
     return Report(
         curves,
         scores,
         ablation_table(scores),
         bounds,
+        twins_table(curves),
         cost,
-        comparison_table(curves, cost),
+        comparison_table(curves, cost, score_at),
+        aggregate_table(agg_scores) if many else pd.DataFrame(),
+        improvement_table(agg_scores) if many else pd.DataFrame(),
+        agg_scores if many else {},
         inputs.skipped,
-        _protocol(curves),
+        _protocol(curves, score_at, notes if many else [*notes, "one dataset: no aggregates"]),
         by_label,
     )
 
@@ -106,19 +143,26 @@ SCORE_COLS = {
     "dataset": "dataset",
     "label": "model",
     "seeds": "seeds",
-    "score_target": "score target",
+    "score_target": "headline target",
     "score_mean": "score",
     "score_std": "± std",
     "score_ci_low": "CI low",
     "score_ci_high": "CI high",
     "score_of_dataset_best_mean": "of dataset best",
-    "best_target_score": "best target",
+    "at_paper": "at paper target",
+    "at_paper_low": "at paper low target",
+    "at_data_best": "at data best",
+    "at_best": "best target (after the fact)",
     "best_target": "at target",
 }
 BOUND_COLS = {
     "dataset": "dataset",
     "label": "model",
     "classification": "class",
+    "rise": "rise",
+    "rise_ci_low": "rise CI low",
+    "rise_ci_high": "rise CI high",
+    "data_spread": "data best − mean",
     "shape": "shape",
     "g_star": "g* (norm.)",
     "g_star_ci_low": "CI low",
@@ -127,82 +171,137 @@ BOUND_COLS = {
     "g_star_of_dataset_best": "g* / best",
     "controllable_low": "controllable from",
     "controllable_high": "to",
-    "g_star_of_max_target": "g* / max target",
     "rising_slope": "slope to g*",
     "slope": "slope",
-    "slope_ci_low": "slope CI low",
-    "slope_ci_high": "slope CI high",
     "spearman": "Spearman ρ",
     "tracking_error": "tracking error",
     "r2": "R²",
+}
+DIFF_COLS = {
+    "diff": "A − B",
+    "ci_low": "CI low",
+    "ci_high": "CI high",
+    "p": "p",
+    "seeds_a": "seeds A",
+    "seeds_b": "seeds B",
+    "pairs": "pairs",
+    "paired": "paired",
 }
 COMPARE_COLS = {
     "dataset": "dataset",
     "a": "A",
     "b": "B",
+    "target": "target",
     "score_a": "score A",
     "score_b": "score B",
-    "diff": "A − B",
-    "diff_ci_low": "CI low",
-    "diff_ci_high": "CI high",
-    "welch_p": "Welch p",
+    **DIFF_COLS,
     "relative_diff": "(A − B) / B",
     "train_speed_ratio": "train speed A / B",
 }
+TWIN_COLS = {"dataset": "dataset", "label": "model", "twin": "twin", "target": "target"}
+TWIN_COLS |= DIFF_COLS
+AGG_COLS = {
+    "model": "model",
+    "metric": "metric",
+    "value": "value",
+    "ci_low": "CI low",
+    "ci_high": "CI high",
+    "tasks": "datasets",
+    "runs_per_task": "runs each",
+}
+IMPROVE_COLS = {"a": "X", "b": "Y", "p_improvement": "P(X > Y)", "ci_low": "CI low"}
+IMPROVE_COLS |= {"ci_high": "CI high"}
 COST_COLS = {
     "dataset": "dataset",
     "label": "model",
     "parameters": "parameters",
+    "targets_per_step": "action targets / step",
+    "targets_seen": "targets seen",
     "train_steps_per_s": "train steps/s",
     "train_wall_s_mean": "train wall s",
     "eval_env_steps_per_s": "eval env-steps/s",
 }
 
 
-def _tables(r: Report) -> list[tuple[str, str, pd.DataFrame, dict[str, str], int]]:
-    """(title, intro, table, columns to show, decimals) for each table of the report, the
-    same for the Markdown and the HTML."""
+def _tables(r: Report) -> list[tuple[str, str, pd.DataFrame, dict[str, str], int, str]]:
+    """(title, intro, table, columns to show, decimals, why it may be empty) for each table
+    of the report, the same for the Markdown and the HTML."""
     abl = r.ablations.reset_index()
+    methods = sorted(set(r.comparisons.get("method", [])) | set(r.twins.get("method", [])))
+    how = f" Method: {'; '.join(methods)}." if methods else ""
     return [
         (
             "Scores",
-            "Normalized score per dataset and model (see the protocol).",
+            "Normalized score per dataset and model at the headline target, and at each "
+            "declared score point (see the protocol).",
             r.scores,
             SCORE_COLS,
             1,
+            "no sweeps",
         ),
         (
             "Ablations side by side",
-            "Score, mean ± std over seeds (number of seeds).",
+            "Headline score, mean ± std over seeds (number of seeds).",
             abl,
             {c: c for c in abl.columns},
             1,
+            "no sweeps",
         ),
         (
             "Overfitting boundaries",
-            "Class of each response curve and its boundary g*: the "
-            "target beyond which the model stops following the request (docs/methods.md). "
-            "Targets and g* in normalized units.",
+            "Class of each response curve (a test of 'the target changes nothing': the rise "
+            "over the targets and its CI), and its boundary g*: the target beyond which the "
+            "model stops following the request (docs/methods.md). Normalized units.",
             r.boundaries,
             BOUND_COLS,
             2,
+            "no sweeps",
+        ),
+        (
+            "Conditioned against unconditioned",
+            "Each return-conditioned model minus its twin (bc with the same network and "
+            "schedule) at every target: what conditioning on the return adds." + how,
+            r.twins,
+            TWIN_COLS,
+            2,
+            "no bc run with the same network as a conditioned model",
         ),
         (
             "Comparisons",
-            "Every pair of models on a dataset: the score difference A − B, a 95% Welch "
-            "interval and Welch's t-test across training seeds (– with one seed), the "
-            "difference relative to B, and the ratio of training steps/s.",
+            "Every pair of models on a dataset at the headline target: A − B with a 95% "
+            "interval and p, paired by initial state; (A − B) / B and the ratio of training "
+            "steps/s." + how,
             r.comparisons,
             COMPARE_COLS,
             2,
+            "one model per dataset",
+        ),
+        (
+            "Aggregates across datasets",
+            "rliable's IQM, mean, median and optimality gap (below 100) of the headline "
+            "scores with 95% stratified-bootstrap intervals.",
+            r.aggregates,
+            AGG_COLS,
+            1,
+            "fewer than two datasets that every model has",
+        ),
+        (
+            "Probability of improvement",
+            "P(X > Y): the chance that a run of X scores above a run of Y on a random "
+            "dataset (rliable), with 95% intervals.",
+            r.improvement,
+            IMPROVE_COLS,
+            2,
+            "fewer than two models, or fewer than two datasets that every model has",
         ),
         (
             "Cost",
-            "Training throughput (median of the logged steps/s), wall time and "
-            "evaluation throughput.",
+            "Training throughput (median of the logged steps/s), wall time, the action targets "
+            "a step trains on (batch × K) and in the whole run, and evaluation throughput.",
             r.cost,
             COST_COLS,
             1,
+            "no runs found",
         ),
     ]
 
@@ -218,8 +317,9 @@ def _markdown(r: Report, figures: list[str]) -> str:
         *[f"- {line}" for line in r.protocol],
         "",
     ]
-    for title, intro, df, cols, nd in _tables(r):
-        out += [f"## {title}", "", intro, "", _md_table(df, cols, nd), ""]
+    for title, intro, df, cols, nd, empty in _tables(r):
+        body = _md_table(df, cols, nd) if len(df) else f"*Empty: {empty}.*"
+        out += [f"## {title}", "", intro, "", body, ""]
     out += ["## Figures", ""]
     out += [f"![{f}](figures/{f}.png)" for f in figures]
     if r.skipped:
@@ -229,24 +329,30 @@ def _markdown(r: Report, figures: list[str]) -> str:
 
 def _html(r: Report, fig_dir: Path, figures: list[str]) -> str:
     def table(df: pd.DataFrame, cols: dict[str, str], nd: int = 1) -> str:
-        view = df[list(cols)].rename(columns=cols)
+        view = df[list(cols)].rename(columns=cols).astype(object)
         view = view.map(lambda v: _fmt(v, nd))
         return view.to_html(index=False, escape=True, border=0, classes="t")
 
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'><title>dtbench report</title>",
         "<style>body{font:14px/1.45 system-ui,sans-serif;max-width:1200px;margin:2em auto;"
-        "padding:0 1em;color:#222}table.t{border-collapse:collapse;margin:.6em 0 1.6em}"
+        "padding:0 1em;color:#222}.scroll{overflow-x:auto;margin:.6em 0 1.6em}"
+        "table.t{border-collapse:collapse;white-space:nowrap}"
         "table.t td,table.t th{border-bottom:1px solid #ddd;padding:3px 9px;text-align:right}"
-        "table.t th{background:#f3f3f3}img{max-width:100%}code{background:#f3f3f3}</style>",
+        "table.t th{background:#f3f3f3}img{max-width:100%}code{background:#f3f3f3}"
+        ".empty{color:#777;font-style:italic}</style>",
         "</head><body><h1>dtbench report</h1>",
         f"<p>Generated {html.escape(utc_now())} by <code>{html.escape(command_line())}</code>.</p>",
         "<h2>Protocol</h2><ul>",
         *[f"<li>{html.escape(line)}</li>" for line in r.protocol],
         "</ul>",
     ]
-    for title, intro, df, cols, nd in _tables(r):
-        parts += [f"<h2>{title}</h2><p>{html.escape(intro)}</p>", table(df, cols, nd)]
+    for title, intro, df, cols, nd, empty in _tables(r):
+        parts.append(f"<h2>{title}</h2><p>{html.escape(intro)}</p>")
+        if len(df):
+            parts.append(f"<div class='scroll'>{table(df, cols, nd)}</div>")
+        else:
+            parts.append(f"<p class='empty'>Empty: {html.escape(empty)}.</p>")
     parts.append("<h2>Figures</h2>")
     for f in figures:
         data = base64.b64encode((fig_dir / f"{f}.png").read_bytes()).decode()
@@ -259,23 +365,36 @@ def _html(r: Report, fig_dir: Path, figures: list[str]) -> str:
     return "\n".join(parts)
 
 
+TABLE_FILES = (
+    "scores",
+    "ablations",
+    "boundaries",
+    "twins",
+    "comparisons",
+    "aggregates",
+    "improvement",
+    "cost",
+)
+
+
 def write_report(r: Report, out: Path, force: bool = False) -> Path:
     """report.md, report.html (self-contained), tables/*.csv, figures/*.png|svg, atomically."""
+    from dtbench.analysis.aggregate import profile_figure
+
     out = Path(out)
     check_out_path(out, force)
     with atomic_path(out) as tmp:
         (tmp / "tables").mkdir(parents=True)
         (tmp / "figures").mkdir()
-        r.scores.to_csv(tmp / "tables" / "scores.csv", index=False)
-        r.ablations.to_csv(tmp / "tables" / "ablations.csv")
-        r.boundaries.to_csv(tmp / "tables" / "boundaries.csv", index=False)
-        r.cost.to_csv(tmp / "tables" / "cost.csv", index=False)
-        r.comparisons.to_csv(tmp / "tables" / "comparisons.csv", index=False)
+        for name in TABLE_FILES:
+            df = getattr(r, name)
+            df.to_csv(tmp / "tables" / f"{name}.csv", index=name == "ablations")
         figs = []
         for paths in (
             response_figure(r.curves, r.by_label, tmp / "figures"),
             loss_figure(r.curves, tmp / "figures"),
             context_figure(r.scores, tmp / "figures"),
+            profile_figure(r.aggregate_scores, tmp / "figures") if r.aggregate_scores else [],
         ):
             if paths:
                 figs.append(paths[0].stem)

@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from dtbench.analysis.stats import bootstrap_ci  # noqa: E402
-from dtbench.report.tables import Curve  # noqa: E402
+from dtbench.report.cells import Curve  # noqa: E402
 
 
 def _seeds(n: int) -> str:
@@ -129,12 +129,10 @@ def context_figure(scores, out: Path) -> list[Path]:
     datasets = sorted(scores["dataset"].unique())
     fig, axes = _grid(len(datasets))
     for ax, ds in zip(axes, datasets, strict=False):
-        sub = scores[
-            (scores.dataset == ds)
-            & (scores.timestep_embedding == "lookup")
-            & (scores.residual == "plain")
-        ]
-        for model, g in sub.groupby("model"):
+        sub = scores[scores.dataset == ds]
+        for family, g in sub.groupby("family"):  # the same cell but for K
+            if g["context"].nunique() < 2:
+                continue
             g = g.sort_values("context")
             ax.errorbar(
                 g["context"],
@@ -142,7 +140,7 @@ def context_figure(scores, out: Path) -> list[Path]:
                 yerr=g["score_std"].fillna(0),
                 fmt="-o",
                 capsize=3,
-                label=model,
+                label=family,
             )
         ax.set_xscale("log", base=2)
         ax.set_title(ds)

@@ -1,136 +1,105 @@
-"""Curves (one model on one dataset, pooled over training seeds) and the report's tables."""
+"""The report's tables: scores at declared points, boundaries, twins, paired comparisons,
+aggregates across datasets, cost."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from dtbench.analysis.boundary import Boundary, analyze_curve
+from dtbench.analysis.paired import difference
 from dtbench.analysis.stats import seed_stats
-from dtbench.envs import get_env
-from dtbench.report.inputs import Inputs, Item
+from dtbench.errors import UserError
+from dtbench.report.cells import Curve
 from dtbench.train.rundir import training_seconds
 
-
-@dataclass
-class Curve:
-    items: list[Item]  # one per training seed, same targets
-
-    @property
-    def p(self) -> dict:
-        return self.items[0].p
-
-    @property
-    def env(self):
-        return get_env(self.p["env_id"])
-
-    @property
-    def dataset(self) -> str:
-        return f"{self.env.name}-{self.p['dataset_level']}"
-
-    @property
-    def label(self) -> str:
-        p = self.p
-        extra = [
-            v
-            for v, default in ((p["timestep_embedding"], "lookup"), (p["residual"], "plain"))
-            if v != default
-        ]
-        return f"{p['model']} K={p['context']}" + (f" ({', '.join(extra)})" if extra else "")
-
-    @property
-    def seeds(self) -> list[int]:
-        return [it.p["train_seed"] for it in self.items]
-
-    @property
-    def targets(self) -> np.ndarray:
-        return np.asarray(self.p["targets"], float)
-
-    def episodes(self) -> pd.DataFrame:
-        """All episodes with the training seed as `seed` (what the boundary bootstrap draws)."""
-        return pd.concat(
-            [it.sweep.episodes.assign(seed=it.p["train_seed"]) for it in self.items],
-            ignore_index=True,
-        )
-
-    def per_seed_means(self) -> np.ndarray:
-        """(seeds, targets) normalized mean achieved return."""
-        return np.stack([it.sweep.table["normalized_mean"].to_numpy() for it in self.items])
-
-    @property
-    def score_target(self) -> float:
-        """The DT paper's high target for the env when swept, else the highest target."""
-        hi = self.env.dt_targets[0]
-        t = self.targets
-        return float(hi if np.isclose(t, hi).any() else t.max())
-
-    def score_per_seed(self) -> np.ndarray:
-        i = int(np.argmin(np.abs(self.targets - self.score_target)))
-        return self.per_seed_means()[:, i]
+SCORE_POINTS = ("paper", "paper_low", "data_best", "best")
 
 
-def build_curves(inputs: Inputs) -> list[Curve]:
-    groups: dict[tuple, list[Item]] = {}
-    for it in inputs.items:
-        groups.setdefault((it.dataset_key, it.variant), []).append(it)
-    curves = []
-    for items in groups.values():
-        ref = items[0]
-        keep = [ref]
-        for it in items[1:]:
-            if it.p["targets"] != ref.p["targets"] or (
-                it.p["episodes_per_target"] != ref.p["episodes_per_target"]
-            ):
-                inputs.skipped.append((it.source, f"targets or episodes differ from {ref.source}"))
-            elif it.p["train_seed"] in {k.p["train_seed"] for k in keep}:
-                inputs.skipped.append(
-                    (
-                        it.source,
-                        f"a second run with training seed {it.p['train_seed']} of the same cell",
-                    )
-                )
-            else:
-                keep.append(it)
-        curves.append(Curve(sorted(keep, key=lambda i: i.p["train_seed"])))
-    return sorted(curves, key=lambda c: (c.dataset, c.p["model"], c.p["context"], c.label))
+def score_points(c: Curve) -> dict[str, float | None]:
+    """Raw target of each declared score point, or None when the sweep lacks it: the DT
+    paper's high and low targets for the env, the target nearest the dataset's best return
+    (within 1% of it), and the best target (chosen after the fact)."""
+    t = c.targets
+    hi, lo = c.env.dt_targets
+
+    def swept(v: float, rtol: float = 1e-6) -> float | None:
+        i = int(np.argmin(np.abs(t - v)))
+        return float(t[i]) if np.isclose(t[i], v, rtol=rtol) else None
+
+    means = c.per_seed_means().mean(0)
+    return {
+        "paper": swept(hi),
+        "paper_low": swept(lo),
+        "data_best": swept(c.p["dataset_best_return"], rtol=0.01),
+        "best": float(t[int(np.argmax(means))]),
+    }
 
 
-def scores_table(curves: list[Curve]) -> pd.DataFrame:
+def headline_target(c: Curve, score_at: str | None) -> tuple[float, str]:
+    """The target of the headline score and how it was chosen. None: the DT paper's high
+    target when swept, else the highest target (said so)."""
+    points = score_points(c)
+    if score_at is None:
+        if points["paper"] is not None:
+            return points["paper"], "paper"
+        return float(c.targets.max()), "highest (paper target not swept)"
+    key = score_at.replace("-", "_")
+    if key in SCORE_POINTS:
+        if points[key] is None:
+            raise UserError(_not_swept(c, score_at))
+        return points[key], key
+    from dtbench.evaluate.targets import parse_targets
+
+    want = float(parse_targets(score_at, c.env, 0.0, 1.0)[0])
+    i = int(np.argmin(np.abs(c.targets - want)))
+    if not np.isclose(c.targets[i], want, rtol=1e-4, atol=1e-3):
+        raise UserError(_not_swept(c, score_at))
+    return float(c.targets[i]), "chosen"
+
+
+def _not_swept(c: Curve, score_at: str) -> str:
+    norm = ", ".join(f"{c.env.normalize(v):.1f}" for v in c.targets)
+    return f"--score-at {score_at}: not swept for {c.dataset} {c.label} (swept, normalized: {norm})"
+
+
+def _at(c: Curve, target: float) -> np.ndarray:
+    return c.per_seed_means()[:, int(np.argmin(np.abs(c.targets - target)))]
+
+
+def scores_table(curves: list[Curve], score_at: str | None = None) -> pd.DataFrame:
     rows = []
     for c in curves:
         env = c.env
-        best_raw = c.p["dataset_best_return"]
-        per_seed = c.score_per_seed()
+        target, how = headline_target(c, score_at)
+        per_seed = _at(c, target)
         m, sd, lo, hi = seed_stats(per_seed)
+        best_raw = c.p["dataset_best_return"]
         raw = per_seed / 100.0 * (env.ref_max - env.ref_min) + env.ref_min
         own = 100.0 * (raw - env.ref_min) / (best_raw - env.ref_min)
-        om, osd, _, _ = seed_stats(own)
-        best_t = c.per_seed_means().mean(0)
-        rows.append(
-            {
-                "dataset": c.dataset,
-                "model": c.p["model"],
-                "context": c.p["context"],
-                "timestep_embedding": c.p["timestep_embedding"],
-                "residual": c.p["residual"],
-                "label": c.label,
-                "seeds": len(c.items),
-                "episodes_per_seed": c.p["episodes_per_target"],
-                "score_target": c.score_target,
-                "score_mean": m,
-                "score_std": sd,
-                "score_ci_low": lo,
-                "score_ci_high": hi,
-                "score_of_dataset_best_mean": om,
-                "score_of_dataset_best_std": osd,
-                "best_target_score": float(best_t.max()),
-                "best_target": float(c.targets[int(np.argmax(best_t))]),
-                "checkpoint": ", ".join(sorted({it.p["checkpoint"] for it in c.items})),
-            }
-        )
+        points = score_points(c)
+        row = {
+            "dataset": c.dataset,
+            "model": c.model,
+            "context": c.config.get("context", c.p["context"]),
+            "label": c.label,
+            "family": c.label.replace(f" K={c.config.get('context', c.p['context'])}", ""),
+            "seeds": len(c.items),
+            "episodes_per_seed": c.p["episodes_per_target"],
+            "score_target": float(env.normalize(target)),
+            "score_target_raw": target,
+            "score_at": how,
+            "score_mean": m,
+            "score_std": sd,
+            "score_ci_low": lo,
+            "score_ci_high": hi,
+            "score_of_dataset_best_mean": float(own.mean()),
+        }
+        for name, t in points.items():
+            row[f"at_{name}"] = None if t is None else float(_at(c, t).mean())
+        row["best_target"] = float(env.normalize(points["best"]))
+        row["checkpoint"] = ", ".join(sorted({it.p["checkpoint"] for it in c.items}))
+        rows.append(row)
     return pd.DataFrame(rows)
 
 
@@ -138,11 +107,48 @@ def boundaries_table(curves: list[Curve], n_boot: int = 300) -> tuple[pd.DataFra
     rows, by_label = [], {}
     for c in curves:
         b: Boundary = analyze_curve(
-            c.episodes(), c.env.ref_min, c.env.ref_max, c.p["dataset_best_return"], n_boot=n_boot
+            c.episodes(),
+            c.env.ref_min,
+            c.env.ref_max,
+            c.p["dataset_best_return"],
+            c.p["dataset_mean_return"],
+            n_boot=n_boot,
         )
         by_label[(c.dataset, c.label)] = b
         rows.append({"dataset": c.dataset, "label": c.label, **b.to_dict()})
     return pd.DataFrame(rows), by_label
+
+
+def _twin_key(c: Curve) -> str:
+    cfg = {k: v for k, v in c.config.items() if k not in ("model", "adaln_init")}
+    return f"{c.dataset}|{sorted(cfg.items())}"
+
+
+def twins_table(curves: list[Curve]) -> pd.DataFrame:
+    """Each return-conditioned cell against its unconditioned twin (bc with the same network
+    and schedule on the same dataset) at every target: what conditioning adds, paired."""
+    bcs = {_twin_key(c): c for c in curves if c.model == "bc"}
+    rows = []
+    for c in curves:
+        twin = bcs.get(_twin_key(c)) if c.model != "bc" else None
+        if twin is None or list(twin.targets) != list(c.targets):
+            continue
+        for t in c.targets:
+            d = difference(c.paired_episodes(t), twin.paired_episodes(t))
+            rows.append(
+                {
+                    "dataset": c.dataset,
+                    "label": c.label,
+                    "twin": twin.label,
+                    "target": float(c.env.normalize(t)),
+                    **d.to_dict(),
+                }
+            )
+    return pd.DataFrame(rows, columns=_DIFF_COLS_TWIN)
+
+
+_DIFF = ["diff", "ci_low", "ci_high", "p", "seeds_a", "seeds_b", "pairs", "paired", "method"]
+_DIFF_COLS_TWIN = ["dataset", "label", "twin", "target", *_DIFF]
 
 
 def cost_table(curves: list[Curve]) -> pd.DataFrame:
@@ -156,11 +162,14 @@ def cost_table(curves: list[Curve]) -> pd.DataFrame:
             if it.run_meta is not None:
                 params.append(it.run_meta.get("parameters"))
         eval_sps = [it.p.get("env_steps_per_s") for it in c.items if it.p.get("env_steps_per_s")]
+        per_step = exposure(c.config)
         rows.append(
             {
                 "dataset": c.dataset,
                 "label": c.label,
                 "parameters": params[0] if params else None,
+                "targets_per_step": per_step,
+                "targets_seen": per_step * c.config["steps"] if per_step else None,
                 "train_steps_per_s": float(np.median(sps)) if sps else None,
                 "train_wall_s_mean": float(np.mean(wall)) if wall else None,
                 "eval_env_steps_per_s": float(np.median(eval_sps)) if eval_sps else None,
@@ -169,8 +178,18 @@ def cost_table(curves: list[Curve]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def exposure(cfg: dict) -> int | None:
+    """Action targets in one training batch: batch × K (segments are right-padded only at
+    episode ends, so this is the count for segments that fit)."""
+    if "batch_size" not in cfg or "context" not in cfg:
+        return None
+    return int(cfg["batch_size"]) * int(cfg["context"])
+
+
 def ablation_table(scores: pd.DataFrame) -> pd.DataFrame:
     """Datasets as rows, variants as columns: 'mean ± std (n)' of the score."""
+    if scores.empty:
+        return pd.DataFrame()
     cell = scores.apply(
         lambda r: (
             f"{r.score_mean:.1f} ± {r.score_std:.1f} ({r.seeds})"
@@ -186,76 +205,63 @@ def ablation_table(scores: pd.DataFrame) -> pd.DataFrame:
     return wide.fillna("")
 
 
-# Which side of a pair comes first: the newer method, then the longer context, so that
-# "ddt − dt", "dt K=20 − dt K=1" and "dt − bc" read as the seed papers state their claims.
-_MODEL_ORDER = ("ddt", "dt", "bc")
-
-
-def _pair_rank(c: Curve) -> tuple:
-    m = c.p["model"]
-    return (
-        _MODEL_ORDER.index(m) if m in _MODEL_ORDER else len(_MODEL_ORDER),
-        m,
-        -c.p["context"],
-        c.label,
-    )
-
-
-def comparison_table(curves: list[Curve], cost: pd.DataFrame) -> pd.DataFrame:
-    """Every pair of models on one dataset: score difference A − B with a 95% Welch
-    interval and Welch's t-test across training seeds, the relative difference, and the
-    ratio of training throughput."""
+def comparison_table(
+    curves: list[Curve], cost: pd.DataFrame, score_at: str | None = None
+) -> pd.DataFrame:
+    """Every pair of cells on one dataset at the headline target: A − B, paired by (target,
+    reset seed) and bootstrapped over training seeds then pairs; the relative difference and
+    the ratio of training throughput. Curves come ordered so that the newer method and the
+    longer context are A ("ddt − dt", "dt K=20 − dt K=1", "dt − bc")."""
     sps = {(r.dataset, r.label): r.train_steps_per_s for r in cost.itertuples()}
     rows = []
     by_ds: dict[str, list[Curve]] = {}
     for c in curves:
         by_ds.setdefault(c.dataset, []).append(c)
     for ds, cs in by_ds.items():
-        cs = sorted(cs, key=_pair_rank)
         for i, a in enumerate(cs):
             for b in cs[i + 1 :]:
-                xa, xb = a.score_per_seed(), b.score_per_seed()
-                diff = float(xa.mean() - xb.mean())
-                lo = hi = p = float("nan")
-                if len(xa) > 1 and len(xb) > 1 and (xa.var() + xb.var()) > 0:
-                    welch = stats.ttest_ind(xa, xb, equal_var=False)
-                    ci = welch.confidence_interval(0.95)
-                    lo, hi, p = float(ci.low), float(ci.high), float(welch.pvalue)
+                ta, _ = headline_target(a, score_at)
+                tb, _ = headline_target(b, score_at)
+                d = difference(a.paired_episodes(ta), b.paired_episodes(tb))
+                score_b = float(_at(b, tb).mean())
                 sa, sb = sps.get((ds, a.label)), sps.get((ds, b.label))
                 rows.append(
                     {
                         "dataset": ds,
                         "a": a.label,
                         "b": b.label,
-                        "seeds_a": len(xa),
-                        "seeds_b": len(xb),
-                        "score_a": float(xa.mean()),
-                        "score_b": float(xb.mean()),
-                        "diff": diff,
-                        "diff_ci_low": lo,
-                        "diff_ci_high": hi,
-                        "welch_p": p,
-                        "relative_diff": diff / abs(float(xb.mean()))
-                        if float(xb.mean()) != 0
-                        else float("nan"),
+                        "target": float(a.env.normalize(ta)),
+                        "score_a": float(_at(a, ta).mean()),
+                        "score_b": score_b,
+                        **d.to_dict(),
+                        "relative_diff": d.diff / abs(score_b) if score_b else float("nan"),
                         "train_speed_ratio": sa / sb if sa and sb else None,
                     }
                 )
-    return pd.DataFrame(
-        rows,
-        columns=[
-            "dataset",
-            "a",
-            "b",
-            "seeds_a",
-            "seeds_b",
-            "score_a",
-            "score_b",
-            "diff",
-            "diff_ci_low",
-            "diff_ci_high",
-            "welch_p",
-            "relative_diff",
-            "train_speed_ratio",
-        ],
-    )
+    cols = ["dataset", "a", "b", "target", "score_a", "score_b", *_DIFF]
+    return pd.DataFrame(rows, columns=[*cols, "relative_diff", "train_speed_ratio"])
+
+
+def per_seed_headline(curves: list[Curve], score_at: str | None) -> dict:
+    """(dataset, label) -> the per-seed headline scores."""
+    return {(c.dataset, c.label): _at(c, headline_target(c, score_at)[0]) for c in curves}
+
+
+def aggregate_inputs(curves: list[Curve], score_at: str | None):
+    """(runs × datasets) headline scores per label, over the datasets every label has, with
+    the same number of runs in each (the smallest count; the lowest seeds kept)."""
+    per = per_seed_headline(curves, score_at)
+    labels = sorted({lb for _, lb in per})
+    datasets = sorted({ds for ds, _ in per})
+    common = [ds for ds in datasets if all((ds, lb) in per for lb in labels)]
+    notes = []
+    if len(common) < len(datasets):
+        left = sorted(set(datasets) - set(common))
+        notes.append(f"datasets without every model left out: {', '.join(left)}")
+    if not common:
+        return {}, [], notes + ["no dataset holds every model"]
+    runs = min(len(per[(ds, lb)]) for ds in common for lb in labels)
+    if any(len(per[(ds, lb)]) > runs for ds in common for lb in labels):
+        notes.append(f"{runs} runs per dataset used for every model (the smallest count)")
+    scores = {lb: np.stack([per[(ds, lb)][:runs] for ds in common], axis=1) for lb in labels}
+    return scores, common, notes

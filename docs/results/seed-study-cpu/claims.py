@@ -222,6 +222,9 @@ def claims(env: str, b: pd.DataFrame, c: pd.DataFrame) -> list[tuple[str, str, s
 def main(report: Path) -> str:
     b = pd.read_csv(report / "tables" / "boundaries.csv")
     c = pd.read_csv(report / "tables" / "comparisons.csv")
+    # reports from dtbench after v1 name the interval ci_low/ci_high and p (a paired
+    # bootstrap, not Welch): read them under v1's names
+    c = c.rename(columns={"ci_low": "diff_ci_low", "ci_high": "diff_ci_high", "p": "welch_p"})
     envs = sorted({d.split("-", 1)[0] for d in b.dataset})
     lines = []
     for env in envs:

@@ -22,8 +22,8 @@ import numpy as np
 import pandas as pd
 
 from dtbench.envs import get_env
+from dtbench.report.cells import build_curves
 from dtbench.report.inputs import collect_inputs
-from dtbench.report.tables import build_curves
 
 POLICIES = Path(__file__).parents[3] / "datasets" / "policies"
 
