@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 import torch
 
@@ -178,3 +179,53 @@ def test_predict_last_equals_the_full_forward(model, variant):
         s, a, r, t = (v[:, :n] for v in inputs(n))
         with torch.no_grad():
             torch.testing.assert_close(net.predict_last(s, a, r, t), net(s, a, r, t)[:, -1])
+
+
+def test_activation_and_init_options():
+    """relu/reference are the DT paper's gym code: ReLU in the MLP, GPT-2's init inside the
+    transformer only (embeddings and head keep PyTorch's defaults); the paper preset uses
+    both, the cpu preset keeps gelu/gpt2."""
+    from dtbench.train.config import resolve_config
+
+    paper = resolve_config("paper", "dt", 11, 3, {}).model
+    cpu = resolve_config("cpu", "dt", 11, 3, {}).model
+    assert (paper.activation, paper.init) == ("relu", "reference")
+    assert (cpu.activation, cpu.init) == ("gelu", "gpt2")
+    torch.manual_seed(0)
+    ref = build_model(ModelConfig(model="dt", activation="relu", init="reference"))
+    torch.manual_seed(0)
+    gpt = build_model(ModelConfig(model="dt"))
+    assert isinstance(ref.backbone.blocks[0].mlp.act, torch.nn.ReLU)
+    assert isinstance(gpt.backbone.blocks[0].mlp.act, torch.nn.GELU)
+    # nn.Embedding's default is N(0, 1); GPT-2's N(0, 0.02)
+    assert float(ref.timestep.table.weight.std()) == pytest.approx(1.0, abs=0.05)
+    assert float(gpt.timestep.table.weight.std()) == pytest.approx(0.02, abs=0.002)
+    # inside the transformer both use GPT-2's init
+    for m in (ref, gpt):
+        assert float(m.backbone.blocks[0].mlp.fc.weight.std()) == pytest.approx(0.02, abs=0.002)
+    # nn.Linear's default bound 1/sqrt(in) for the state embedding, not N(0, 0.02)
+    assert float(ref.embed_state.weight.abs().max()) <= 1 / np.sqrt(11) + 1e-6
+    assert ref.embed_state.weight.std() > 0.1
+
+
+def test_ddt_rtg_clip_holds_the_return_inside_the_data():
+    cfg = ModelConfig(
+        model="ddt",
+        obs_dim=11,
+        act_dim=3,
+        context=4,
+        n_layer=1,
+        d_model=32,
+        rtg_clip="data",
+        head_layers=1,
+    )
+    m = build_model(cfg).eval()
+    m.rtg_bounds.copy_(torch.tensor([0.0, 3.0]))
+    s, a = torch.randn(2, 4, 11), torch.randn(2, 4, 3)
+    t = torch.arange(4).repeat(2, 1)
+    at_max = m.predict_last(s, a, torch.full((2, 4, 1), 3.0), t)
+    beyond = m.predict_last(s, a, torch.full((2, 4, 1), 50.0), t)
+    torch.testing.assert_close(at_max, beyond)
+    assert len([x for x in m.predict_action if isinstance(x, torch.nn.Linear)]) == 1
+    with pytest.raises(ValueError, match="ddt only"):
+        ModelConfig(model="dt", rtg_clip="data")

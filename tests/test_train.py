@@ -8,6 +8,7 @@ import torch
 from safetensors.torch import load_file
 
 from dtbench.data.format import Trajectories, save
+from dtbench.errors import UserError
 from dtbench.evaluate.policy import load_policy
 from dtbench.train.config import TrainConfig, parse_overrides, resolve_config
 from dtbench.train.rundir import read_metrics, read_run, training_seconds
@@ -320,3 +321,27 @@ def test_tensorboard_logs_the_metrics(cli, hopper_random, tmp_path):
     logged = [float(x.split(",")[1]) for x in (run / "metrics.csv").read_text().split()[1:]]
     assert [e.step for e in ev.Scalars("train/loss")] == list(range(5, 31, 5))
     np.testing.assert_allclose(loss, logged, rtol=1e-5)
+
+
+def test_exposure_matching_raises_the_batch(hopper_random, tmp_path, monkeypatch):
+    from dtbench.data.sampler import SegmentSampler
+
+    cfg = resolve_config("smoke", "dt", 11, 3, {"context": 1, "match_targets": 5, "steps": 2})
+    assert cfg.effective_batch == 16 * 5
+    sizes = []
+    real = SegmentSampler.sample
+    monkeypatch.setattr(SegmentSampler, "sample", lambda self, n: sizes.append(n) or real(self, n))
+    tr, _ = start_run(hopper_random, cfg, tmp_path / "run")
+    tr.finish(tr.train())
+    assert sizes == [80, 80]
+    with pytest.raises(UserError, match="match_targets"):
+        resolve_config("smoke", "dt", 11, 3, {"context": 10, "match_targets": 5})
+
+
+def test_rtg_clip_bounds_come_from_the_training_data(hopper_random, tmp_path):
+    cfg = resolve_config("smoke", "ddt", 11, 3, {"rtg_clip": "data", "steps": 2})
+    tr, data = start_run(hopper_random, cfg, tmp_path / "run")
+    tr.finish(tr.train())
+    lo, hi = load_policy(tmp_path / "run").model.rtg_bounds.tolist()
+    assert hi == pytest.approx(data.episode_returns.max() / 1000.0, rel=1e-5)
+    assert lo <= 0.01

@@ -19,7 +19,10 @@ def sweep_rtg(
     seed: int = typer.Option(0, help="episode e of every target resets with seed+e"),
     out_dir: Path = typer.Option(None, "--out", "-o", help="sweep directory [default: RUN/sweep]"),
     device: str = typer.Option("auto", help="auto, cpu or cuda"),
-    no_bf16: bool = typer.Option(False, "--no-bf16", help="evaluate in fp32"),
+    precision: str = typer.Option(
+        "auto", help="auto (bf16 weights on AMX CPUs and CUDA), bf16 or fp32"
+    ),
+    no_bf16: bool = typer.Option(False, "--no-bf16", help="the same as --precision fp32"),
     max_steps: int = typer.Option(None, help="cap episodes below the env's 1000 steps"),
     force: bool = typer.Option(False, "--force", help="replace an existing sweep directory"),
 ) -> None:
@@ -32,6 +35,9 @@ def sweep_rtg(
 
     check_seed(seed)
     check_device_name(device)
+    if precision not in ("auto", "bf16", "fp32"):
+        raise UserError(f"--precision must be auto, bf16 or fp32, got {precision!r}")
+    bf16 = "off" if no_bf16 or precision == "fp32" else ("on" if precision == "bf16" else "auto")
     if episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {episodes}")
     if max_steps is not None and max_steps < 1:
@@ -46,7 +52,7 @@ def sweep_rtg(
             episodes,
             seed=seed,
             device=device,
-            bf16="off" if no_bf16 else "auto",
+            bf16=bf16,
             max_steps=max_steps,
             progress=progress,
         )

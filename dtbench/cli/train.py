@@ -38,6 +38,20 @@ def train(
     width: int = typer.Option(None, help="embedding width d_model"),
     dropout: float = typer.Option(None, help="dropout everywhere"),
     top_percent: float = typer.Option(None, help="train on the best X% of episodes (%BC)"),
+    activation: str = typer.Option(None, help="gelu or relu (the DT paper's gym code)"),
+    init: str = typer.Option(
+        None, help="gpt2 (N(0, 0.02) everywhere) or reference (the DT paper's gym code)"
+    ),
+    head_layers: int = typer.Option(None, help="ddt/bc action head: 1 = linear (DT's), 2 = MLP"),
+    rtg_clip: str = typer.Option(
+        None, help="ddt: none, or data (clip the conditioning return to the data's range)"
+    ),
+    match_targets: int = typer.Option(
+        None,
+        help="exposure matching: with K < K_REF, batches of batch × K_REF / K segments, so "
+        "the run sees as many action targets a step as a K_REF run",
+        metavar="K_REF",
+    ),
     device: str = typer.Option(None, help="auto, cpu or cuda (may change on --resume)"),
     threads: int = typer.Option(None, help="torch CPU threads, 0 = all (may change on --resume)"),
     no_bf16: bool = typer.Option(
@@ -69,6 +83,11 @@ def train(
         "width": width,
         "dropout": dropout,
         "top_percent": top_percent,
+        "activation": activation,
+        "init": init,
+        "head_layers": head_layers,
+        "rtg_clip": rtg_clip,
+        "match_targets": match_targets,
         "device": device,
         "bf16": "off" if no_bf16 else None,
     }

@@ -67,15 +67,19 @@ class CausalSelfAttention(nn.Module):
         return self.resid_drop(self.proj(y.transpose(1, 2).reshape(b, t, d)))
 
 
+ACTIVATIONS = {"gelu": nn.GELU, "relu": nn.ReLU}
+
+
 class MLP(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.fc = nn.Linear(cfg.d_model, 4 * cfg.d_model)
+        self.act = ACTIVATIONS[cfg.activation]()
         self.proj = nn.Linear(4 * cfg.d_model, cfg.d_model)
         self.drop = Dropout(cfg.dropout, cfg.fast_dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.drop(self.proj(F.gelu(self.fc(x))))
+        return self.drop(self.proj(self.act(self.fc(x))))
 
 
 class GRUGate(nn.Module):
@@ -193,9 +197,17 @@ def scale_residual_projections(model: nn.Module, n_layer: int) -> None:
             nn.init.normal_(p, std=std)
 
 
-def mlp_head(d: int, out: int, layers: int) -> nn.Sequential:
+def initialize(model: nn.Module, cfg: ModelConfig) -> None:
+    """`gpt2`: GPT-2's init for every module. `reference`: GPT-2's init for the transformer
+    (`model.backbone`) only; the embeddings and the head keep PyTorch's defaults, as in the
+    DT paper's gym code. Residual projections get GPT-2's 0.02/sqrt(2L) either way."""
+    (model if cfg.init == "gpt2" else model.backbone).apply(init_weights)
+    scale_residual_projections(model.backbone, cfg.n_layer)
+
+
+def mlp_head(d: int, out: int, layers: int, activation: str = "gelu") -> nn.Sequential:
     mods: list[nn.Module] = []
     for _ in range(layers - 1):
-        mods += [nn.Linear(d, d), nn.GELU()]
+        mods += [nn.Linear(d, d), ACTIVATIONS[activation]()]
     mods += [nn.Linear(d, out), nn.Tanh()]
     return nn.Sequential(*mods)

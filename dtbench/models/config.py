@@ -41,6 +41,12 @@ class ModelConfig:
     head_layers: int = 2  # ddt/bc action head: Linear layers in the MLP (1 = linear)
     adaln_init: str = "identity"  # ddt: identity (gamma=1, beta=0 at init) | random
     fast_dropout: bool = True  # 16-bit-threshold dropout masks (see blocks.fast_dropout)
+    activation: str = "gelu"  # MLP and head nonlinearity: gelu | relu (the DT gym code's)
+    # gpt2: N(0, 0.02) everywhere (GPT-2's init); reference: GPT-2's init inside the
+    # transformer only, PyTorch's defaults for the embeddings and the action head, as the DT
+    # paper's gym code (its GPT2Model initialises itself; its nn.Linear/nn.Embedding not)
+    init: str = "gpt2"
+    rtg_clip: str = "none"  # ddt: none | data (clip the conditioning return to the data's)
 
     def __post_init__(self) -> None:
         check_types(self)
@@ -57,6 +63,10 @@ class ModelConfig:
             (self.residual in ("plain", "gated"), "residual must be plain or gated"),
             (self.head_layers >= 1, "head_layers must be >= 1"),
             (self.adaln_init in ("identity", "random"), "adaln_init must be identity or random"),
+            (self.activation in ("gelu", "relu"), "activation must be gelu or relu"),
+            (self.init in ("gpt2", "reference"), "init must be gpt2 or reference"),
+            (self.rtg_clip in ("none", "data"), "rtg_clip must be none or data"),
+            (self.rtg_clip == "none" or self.model == "ddt", "rtg_clip data is for ddt only"),
         ]
         for ok, message in checks:
             if not ok:

@@ -13,13 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dtbench.models.blocks import (
-    Backbone,
-    TimestepEmbedding,
-    init_weights,
-    mlp_head,
-    scale_residual_projections,
-)
+from dtbench.models.blocks import Backbone, TimestepEmbedding, initialize, mlp_head
 from dtbench.models.config import ModelConfig
 
 
@@ -59,12 +53,15 @@ class StateActionTransformer(nn.Module):
         # the backbone's final LayerNorm is replaced by the conditioning norm below
         self.backbone = Backbone(cfg, final_ln=False)
         self.norm = AdaLN(d, cfg.adaln_init) if self.uses_rtg else nn.LayerNorm(d)
-        self.predict_action = mlp_head(d, cfg.act_dim, cfg.head_layers)
-        self.apply(init_weights)
-        scale_residual_projections(self, cfg.n_layer)
+        self.predict_action = mlp_head(d, cfg.act_dim, cfg.head_layers, cfg.activation)
+        initialize(self, cfg)
         self.timestep.init_table()
         if self.uses_rtg:
             self.norm.reset()
+        # rtg_clip = data: the conditioning return is clipped to the training data's range
+        # (scaled), set by the trainer and saved with the weights
+        if cfg.rtg_clip == "data":
+            self.register_buffer("rtg_bounds", torch.tensor([-torch.inf, torch.inf]))
 
     def _tokens(self, states, actions, timesteps) -> torch.Tensor:
         b, k, _ = states.shape
@@ -74,6 +71,8 @@ class StateActionTransformer(nn.Module):
         ).reshape(b, 2 * k, -1)  # s_1, a_1, s_2, ...
 
     def _head(self, h: torch.Tensor, rtg: torch.Tensor) -> torch.Tensor:
+        if self.uses_rtg and self.cfg.rtg_clip == "data":
+            rtg = rtg.clamp(self.rtg_bounds[0], self.rtg_bounds[1])
         h = self.norm(h, rtg) if self.uses_rtg else self.norm(h)
         return self.predict_action(h)
 

@@ -11,12 +11,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from dtbench.models.blocks import (
-    Backbone,
-    TimestepEmbedding,
-    init_weights,
-    scale_residual_projections,
-)
+from dtbench.models.blocks import Backbone, TimestepEmbedding, initialize
 from dtbench.models.config import ModelConfig
 
 
@@ -33,8 +28,7 @@ class DecisionTransformer(nn.Module):
         self.timestep = TimestepEmbedding(cfg)
         self.backbone = Backbone(cfg)
         self.predict_action = nn.Sequential(nn.Linear(d, cfg.act_dim), nn.Tanh())
-        self.apply(init_weights)
-        scale_residual_projections(self, cfg.n_layer)
+        initialize(self, cfg)
         self.timestep.init_table()
 
     def _tokens(self, states, actions, rtg, timesteps) -> torch.Tensor:

@@ -179,11 +179,12 @@ def cost_table(curves: list[Curve]) -> pd.DataFrame:
 
 
 def exposure(cfg: dict) -> int | None:
-    """Action targets in one training batch: batch × K (segments are right-padded only at
-    episode ends, so this is the count for segments that fit)."""
+    """Action targets in one training batch: batch × K, with the batch raised by exposure
+    matching (segments are right-padded at episode ends: this counts the positions)."""
     if "batch_size" not in cfg or "context" not in cfg:
         return None
-    return int(cfg["batch_size"]) * int(cfg["context"])
+    k, batch, ref = int(cfg["context"]), int(cfg["batch_size"]), cfg.get("match_targets", 0)
+    return (max(1, round(batch * ref / k)) if ref else batch) * k
 
 
 def ablation_table(scores: pd.DataFrame) -> pd.DataFrame:

@@ -30,6 +30,16 @@ class TrainConfig:
     device: str = "auto"  # auto | cpu | cuda
     bf16: str = "auto"  # auto | on | off: bf16 autocast (auto: on where the CPU has AMX, CUDA)
     threads: int = 0  # torch CPU threads; 0 = all cores
+    # exposure matching: a run with context K < match_targets trains on batches of
+    # batch_size × match_targets / K segments, so that it sees as many action targets per
+    # step as a K = match_targets run (0 = off)
+    match_targets: int = 0
+
+    @property
+    def effective_batch(self) -> int:
+        if not self.match_targets:
+            return self.batch_size
+        return max(1, round(self.batch_size * self.match_targets / self.model.context))
 
     def __post_init__(self) -> None:
         check_types(self)
@@ -53,6 +63,10 @@ class TrainConfig:
                 "eval_every >= 0, eval_episodes >= 1",
             ),
             (self.threads >= 0, "threads must be >= 0"),
+            (
+                self.match_targets == 0 or self.match_targets >= self.model.context,
+                f"match_targets must be 0 or >= the context ({self.model.context})",
+            ),
         ]
         for ok, message in checks:
             if not ok:
@@ -73,6 +87,8 @@ class TrainConfig:
 _PAPER_NET = dict(context=20, n_layer=3, n_head=1, d_model=128, dropout=0.1)
 
 _SMOKE_NET = dict(context=5, n_layer=1, n_head=1, d_model=32, dropout=0.1)
+# the DT paper's gym code also uses ReLU and leaves its embeddings and head at PyTorch's init
+_REFERENCE_NET = {**_PAPER_NET, "activation": "relu", "init": "reference"}
 _SCHEDULE_KEYS = ("steps", "batch_size", "lr", "warmup_steps", "checkpoint_every", "log_every")
 
 # Presets fix the schedule and the network size; --context/--steps/--set override them.
@@ -84,7 +100,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         # a useful model in minutes on 2 cores: the paper's network, a shorter, hotter schedule
         ("cpu", (6000, 64, 3e-4, 600, 1000, 100), _PAPER_NET),
         # the DT paper's gym settings (kzl/decision-transformer gym/experiment.py)
-        ("paper", (100_000, 64, 1e-4, 10_000, 5000, 500), _PAPER_NET),
+        ("paper", (100_000, 64, 1e-4, 10_000, 5000, 500), _REFERENCE_NET),
     )
 }
 

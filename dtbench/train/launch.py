@@ -3,7 +3,8 @@ TrainConfig, and the run directory's default name.
 
 A launch file is a TOML file whose keys are the training flags (`dataset`, `model`,
 `preset`, `context`, `steps`, `seed`, `out`, `timestep_embedding`, `residual`, `layers`,
-`heads`, `width`, `dropout`, `top_percent`, `device`, `bf16`, and `set`: a table of config
+`heads`, `width`, `dropout`, `top_percent`, `activation`, `init`, `head_layers`, `rtg_clip`,
+`match_targets`, `device`, `bf16`, and `set`: a table of config
 overrides), or an existing run's run.json, which re-launches its resolved config on its
 dataset. Flags given on the command line win over the file.
 """
@@ -33,6 +34,11 @@ FLAG_KEYS = {
     "width": "d_model",
     "dropout": "dropout",
     "top_percent": "top_percent",
+    "activation": "activation",
+    "init": "init",
+    "head_layers": "head_layers",
+    "rtg_clip": "rtg_clip",
+    "match_targets": "match_targets",
     "device": "device",
     "bf16": "bf16",
 }

@@ -83,6 +83,9 @@ class TrainingRun:
             episodes=episodes,
             seed=cfg.seed,
         )
+        if cfg.model.rtg_clip == "data":  # the conditioning return stays in the data's range
+            bounds = [float(self.sampler.rtg.min()), float(self.sampler.rtg.max())]
+            self.model.rtg_bounds.copy_(torch.tensor(bounds))
         self.optimizer = make_optimizer(self.model, cfg)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, warmup_lambda(cfg.warmup_steps)
@@ -153,7 +156,7 @@ class TrainingRun:
             if new_file:
                 writer.writeheader()
             while self.step < cfg.steps:
-                batch = self.sampler.sample(cfg.batch_size).to(self.device)
+                batch = self.sampler.sample(cfg.effective_batch).to(self.device)
                 with autocast(self.device, self.bf16):
                     pred = self.model(batch.states, batch.actions, batch.rtg, batch.timesteps)
                 loss = action_loss(pred, batch)
