@@ -36,6 +36,7 @@ class EnvInfo:
     ref_min: float  # D4RL random reference return (d4rl/infos.py, gym v2 envs)
     ref_max: float  # D4RL expert reference return
     dt_targets: tuple[float, ...]  # the DT paper's evaluation targets
+    d4rl_medium_return: float = 0.0  # D4RL's medium policy's mean return (its -medium-v2)
     max_episode_steps: int = 1000
     rtg_scale: float = 1000.0  # DT divides returns-to-go by this
 
@@ -47,9 +48,11 @@ class EnvInfo:
 ENVS: dict[str, EnvInfo] = {
     e.name: e
     for e in (
-        EnvInfo("hopper", "Hopper-v5", 11, 3, -20.272305, 3234.3, (3600.0, 1800.0)),
-        EnvInfo("halfcheetah", "HalfCheetah-v5", 17, 6, -280.178953, 12135.0, (12000.0, 6000.0)),
-        EnvInfo("walker2d", "Walker2d-v5", 17, 6, 1.629008, 4592.3, (5000.0, 2500.0)),
+        EnvInfo("hopper", "Hopper-v5", 11, 3, -20.272305, 3234.3, (3600.0, 1800.0), 1422.0),
+        EnvInfo(
+            "halfcheetah", "HalfCheetah-v5", 17, 6, -280.178953, 12135.0, (12000.0, 6000.0), 4770.0
+        ),
+        EnvInfo("walker2d", "Walker2d-v5", 17, 6, 1.629008, 4592.3, (5000.0, 2500.0), 2852.0),
     )
 }
 

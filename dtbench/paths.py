@@ -2,8 +2,10 @@
 
 - `home()`: $DTBENCH_HOME, else ~/.dtbench: generated datasets, behaviour learners, retrained
   policies.
-- `policies_root()`: the shipped behaviour policies: $DTBENCH_POLICIES, else the package's
-  own copy (a wheel carries it as package data), else the checkout's datasets/policies.
+- `policies_root()`: the shipped behaviour policy sets (SET/ENV/): the package's own copy
+  (a wheel carries it as package data), else the checkout's datasets/policies.
+- `policy_set_dir(SET)`: one set's folder of ENV/ cards; $DTBENCH_POLICIES names a custom
+  set's folder instead (what `collect --retrain` writes).
 """
 
 from __future__ import annotations
@@ -46,12 +48,16 @@ def default_study_dir(name: str) -> Path:
     return Path("studies") / name
 
 
-def policies_root() -> Path:
-    """The shipped behaviour policies: $DTBENCH_POLICIES, the installed package's data, or
-    the checkout's datasets/policies."""
+def policy_set_dir(policy_set: str) -> Path:
+    """The folder of one policy set's ENV/ cards: $DTBENCH_POLICIES when set (a custom set),
+    else the shipped set's."""
     env = os.environ.get("DTBENCH_POLICIES")
-    if env:
-        return Path(env)
+    return Path(env) if env else policies_root() / policy_set
+
+
+def policies_root() -> Path:
+    """The shipped behaviour policy sets: the installed package's data, or the checkout's
+    datasets/policies."""
     for root in (_PACKAGE / "_data" / "policies", _PACKAGE.parent / "datasets" / "policies"):
         if root.is_dir():
             return root

@@ -119,3 +119,22 @@ def test_failed_save_keeps_the_old_file(tmp_path):
         save(bad, path)
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.hdf5"]
+
+
+def test_compact_next_observations_round_trip(tmp_path):
+    """`compact` stores one final observation per episode instead of next_observations
+    (the rest is the next row's observation) and load rebuilds the same array."""
+    from dtbench.behavior.levels import build_dataset
+    from dtbench.envs import get_env
+
+    t = build_dataset(get_env("hopper"), "random", 600, seed=0, num_envs=3)
+    full = save(t, tmp_path / "full.hdf5", compress=True)
+    small = save(t, tmp_path / "small.hdf5", compress=True, compact=True)
+    with h5py.File(small) as f:
+        assert "next_observations" not in f and f["final_observations"].shape == (
+            t.num_episodes,
+            11,
+        )
+    back = load(small)
+    np.testing.assert_array_equal(back.next_observations, t.next_observations)
+    assert small.stat().st_size < 0.75 * full.stat().st_size

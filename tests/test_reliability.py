@@ -172,8 +172,9 @@ def test_policies_root_prefers_the_installed_package_data(tmp_path, monkeypatch)
     shutil.rmtree(pkg / "_data")
     (tmp_path / "datasets" / "policies").mkdir(parents=True)
     assert paths.policies_root() == tmp_path / "datasets" / "policies"
+    assert paths.policy_set_dir("v1") == tmp_path / "datasets" / "policies" / "v1"
     monkeypatch.setenv("DTBENCH_POLICIES", str(tmp_path / "mine"))
-    assert paths.policies_root() == tmp_path / "mine"
+    assert paths.policy_set_dir("v1") == tmp_path / "mine"
 
 
 # -- 6. bad values for seeds, devices, overrides ----------------------------------------------
@@ -395,7 +396,7 @@ def test_damaged_study_state_and_policy_card_are_named(cli, tmp_path, monkeypatc
     one_line_error(cli("study", "smoke", "--out", tmp_path / "st", "--status"), "study.json")
     policies = tmp_path / "pol"
     shutil.copytree(
-        Path(__file__).resolve().parents[1] / "datasets" / "policies" / "hopper",
+        Path(__file__).resolve().parents[1] / "datasets" / "policies" / "v1" / "hopper",
         policies / "hopper",
         ignore=shutil.ignore_patterns("replay.hdf5"),
     )

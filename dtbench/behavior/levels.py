@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 
 from dtbench.behavior.rollouts import rollout_transitions
 from dtbench.behavior.shipped import (
+    DEFAULT_SET,
+    env_dir,
     load_level_actor,
     read_card,
     replay_transitions,
@@ -16,7 +19,7 @@ from dtbench.behavior.shipped import (
 from dtbench.data.format import TRANSITION_KEYS, Trajectories
 from dtbench.envs import EnvInfo, check_level
 from dtbench.errors import UserError
-from dtbench.paths import behavior_dir, policies_root
+from dtbench.paths import behavior_dir
 from dtbench.provenance import command_line, package_versions, utc_now
 
 # medium-replay: None = every transition seen before the medium snapshot
@@ -54,6 +57,7 @@ def build_dataset(
     num_envs: int = DEFAULT_NUM_ENVS,
     progress=None,
     learner_dir: Path | None = None,
+    policy_set: str = DEFAULT_SET,
 ) -> Trajectories:
     """Roll out the level's behaviour policy and return the dataset with its provenance.
 
@@ -68,12 +72,21 @@ def build_dataset(
         raise UserError(f"--transitions must be positive, got {n}")
     desc = f"{env.name} {level}"
     attrs: dict = {"seed": seed, "num_envs": num_envs}
+    if level != "random":  # which policies made it: set, card, and each policy's return
+        card = read_card(env, policy_set)
+        custom = os.environ.get("DTBENCH_POLICIES")
+        attrs.update(
+            policy_set=f"custom ({custom})" if custom else policy_set,
+            policy_card_sha256=card["card_sha256"],
+            medium_policy_return=card["medium"]["return_mean"],
+            expert_policy_return=card["expert"]["return_mean"],
+        )
     if level == "random":
         policy = uniform_random_policy(env.act_dim, seed)
         arrays = rollout_transitions(env, policy, n, seed, num_envs, progress, desc)
         attrs["behavior_policy"] = "uniform-random"
     elif level in ("medium", "expert"):
-        actor, info = load_level_actor(env, level)
+        actor, info = load_level_actor(env, level, policy_set)
         policy = actor.numpy_policy(np.random.default_rng(seed))
         arrays = rollout_transitions(env, policy, n, seed, num_envs, progress, desc)
         attrs.update(
@@ -83,7 +96,7 @@ def build_dataset(
     elif level == "medium-expert":
         parts = []
         for i, which in enumerate(("medium", "expert")):
-            actor, info = load_level_actor(env, which)
+            actor, info = load_level_actor(env, which, policy_set)
             policy = actor.numpy_policy(np.random.default_rng(seed + i))
             size = n // 2 if i == 0 else n - n // 2
             parts.append(
@@ -95,14 +108,13 @@ def build_dataset(
         arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
         attrs.update(behavior_policy="sac-medium then sac-expert", medium_transitions=n // 2)
     else:  # medium-replay
-        card = read_card(env)
         step = int(card["medium"]["step"])
-        shipped = None if learner_dir else shipped_replay(env)
+        shipped = None if learner_dir else shipped_replay(env, policy_set)
         if shipped is not None:
             arrays = {k: getattr(shipped, k) for k in TRANSITION_KEYS}
             if arrays["next_observations"] is None:
                 del arrays["next_observations"]  # optional in the format
-            source = str(policies_root() / env.name / "replay.hdf5")
+            source = str(env_dir(env, policy_set) / "replay.hdf5")
         else:
             work = learner_dir or default_learner_dir(env, int(card["seed"]))
             arrays = replay_transitions(work, step)
@@ -116,7 +128,7 @@ def build_dataset(
             replay_source=source,
         )
     if level != "random":
-        attrs["measured_expert_return"] = read_card(env)["expert"]["return_mean"]
+        attrs["measured_expert_return"] = card["expert"]["return_mean"]
     t = Trajectories(**arrays, env_id=env.env_id, level=level)
     attrs.update(
         behavior_return_mean=float(t.episode_returns.mean()),

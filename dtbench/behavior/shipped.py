@@ -1,47 +1,85 @@
-"""The shipped behaviour policies (datasets/policies/ENV/) and how they are chosen.
+"""The shipped behaviour policy sets (datasets/policies/SET/ENV/) and how they are chosen.
 
-Each env's folder holds `expert.safetensors` and `medium.safetensors` (SAC actors, ~280 KB
+Two sets: `v1` (the first policies, which `seed-study-cpu` used) and `d4rl-match` (medium
+within ±10% of D4RL's medium return, experts at D4RL's level; the default). Each env's
+folder holds `expert.safetensors` and `medium.safetensors` (SAC actors, ~280 KB
 each), `card.json` (the recipe, the training steps of each snapshot, seed, wall time, the
 measured mean return and D4RL-normalized score of each, and the command that retrains them)
 and `replay.hdf5`: the transitions the learner stored before the medium snapshot, in order,
-as a dtbench dataset (gzip), which is what `medium-replay` is cut from.
+as a dtbench dataset (gzip), which is what `medium-replay` is cut from. The card records
+the sha256 of each of those files; a file that does not match its card is refused.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from dtbench.behavior.policy import load_actor, save_actor
+from dtbench.behavior.sets import DEFAULT_SET, POLICY_SETS, check_set
 from dtbench.data.format import Trajectories, load, save
 from dtbench.envs import EnvInfo
 from dtbench.errors import UserError
 from dtbench.fsutil import read_json, write_json
-from dtbench.paths import policies_root
+from dtbench.paths import policy_set_dir
 from dtbench.provenance import utc_now
 
-MEDIUM_BAND = (1 / 3, 1 / 2)  # of the expert's return (docs/behavior.md)
-MEDIUM_NORMALIZED = (25.0, 60.0)  # and D4RL-normalized, the band the shipped medium must meet
+RULES = {"d4rl-match": "d4rl-match", "v1": "v1"}
+MEDIUM_BAND = (1 / 3, 1 / 2)  # v1: of the expert's return (docs/behavior.md)
+MEDIUM_NORMALIZED = (25.0, 60.0)  # v1: and D4RL-normalized
+D4RL_MEDIUM_TOLERANCE = 0.10  # d4rl-match: medium within ±10% of D4RL's medium return
+# d4rl-match: the expert's floor, normalized (D4RL's expert data: hopper ~108,
+# halfcheetah ~88, walker2d ~107)
+EXPERT_FLOOR = {"hopper": 96.0, "halfcheetah": 80.0, "walker2d": 96.0}
 REEVAL_EPISODES = 20
 CANDIDATES = 5
+POLICY_FILES = ("expert.safetensors", "medium.safetensors", "replay.hdf5")
 
 
-def read_card(env: EnvInfo) -> dict[str, Any]:
-    path = policies_root() / env.name / "card.json"
+def env_dir(env: EnvInfo, policy_set: str) -> Path:
+    return policy_set_dir(check_set(policy_set)) / env.name
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def read_card(env: EnvInfo, policy_set: str = DEFAULT_SET) -> dict[str, Any]:
+    """An env's card in a policy set, its files checked against the hashes it records."""
+    folder = env_dir(env, policy_set)
+    path = folder / "card.json"
     if not path.is_file():
         raise UserError(
-            f"no behaviour policies for {env.name} in {path.parent}: train them with "
-            f"`dtbench behavior train {env.name}` then `dtbench behavior select {env.name}`"
+            f"policy set '{policy_set}' has no {env.name} card ({path}): use another set "
+            f"(--policies {', '.join(s for s in POLICY_SETS if s != policy_set)}) or train "
+            f"one with `dtbench behavior train {env.name}` and `dtbench behavior select`"
         )
-    return read_json(path)
+    card = read_json(path)
+    for name, digest in card.get("files", {}).items():
+        f = folder / name
+        if not f.is_file() or file_sha256(f) != digest:
+            raise UserError(f"{f} does not match the sha256 its card {path} records")
+    card["card_sha256"] = file_sha256(path)
+    return card
 
 
-def load_level_actor(env: EnvInfo, which: str):
-    card = read_card(env)
-    return load_actor(policies_root() / env.name / f"{which}.safetensors"), card[which]
+def load_level_actor(env: EnvInfo, which: str, policy_set: str = DEFAULT_SET):
+    card = read_card(env, policy_set)
+    return load_actor(env_dir(env, policy_set) / f"{which}.safetensors"), card[which]
+
+
+def d4rl_medium_range(env: EnvInfo) -> tuple[float, float]:
+    """d4rl-match: returns within ±10% of D4RL's medium policy's."""
+    r = env.d4rl_medium_return
+    return (1 - D4RL_MEDIUM_TOLERANCE) * r, (1 + D4RL_MEDIUM_TOLERANCE) * r
 
 
 def medium_range(env: EnvInfo, expert_return: float) -> tuple[float, float]:
@@ -61,16 +99,25 @@ def medium_range(env: EnvInfo, expert_return: float) -> tuple[float, float]:
 
 
 def select_policies(
-    env: EnvInfo, work: Path, out: Path | None = None, episodes: int = REEVAL_EPISODES
+    env: EnvInfo,
+    work: Path,
+    out: Path | None = None,
+    episodes: int = REEVAL_EPISODES,
+    rule: str = "v1",
 ) -> dict[str, Any]:
     """Choose expert and medium from a learner's snapshots and write them with their card.
 
     expert: of the CANDIDATES snapshots with the best training-time evaluation, the one with
-    the best mean return over `episodes` fresh stochastic episodes.
-    medium: the earliest snapshot whose mean return over `episodes` episodes lies within
-    [1/3, 1/2] of the expert's and within [25, 60] D4RL-normalized; if none does, the
-    snapshot closest to the middle of that range.
+    the best mean return over `episodes` fresh stochastic episodes; under the `d4rl-match`
+    rule it must reach EXPERT_FLOOR.
+    medium (`v1`): the earliest snapshot whose mean return over `episodes` episodes lies
+    within [1/3, 1/2] of the expert's and within [25, 60] D4RL-normalized; if none does, the
+    snapshot closest to the middle of that range. (`d4rl-match`): of the snapshots before the
+    expert's within ±10% of D4RL's medium return, the steadiest (lowest return std over the
+    fresh episodes: a medium policy, not a mix of falls and expert runs); none is an error.
     """
+    if rule not in RULES:
+        raise UserError(f"unknown selection rule '{rule}': {', '.join(RULES)}")
     from dtbench.behavior.recipe import evaluate_actor
 
     work = Path(work)
@@ -91,27 +138,41 @@ def select_policies(
     measured = {step: measure(step) for step, _ in top}
     expert_step = max(measured, key=lambda s: measured[s][0])
     expert_ret = measured[expert_step][0]
-    lo, hi = medium_range(env, expert_ret)
+    if rule == "d4rl-match" and env.normalize(expert_ret) < EXPERT_FLOOR[env.name]:
+        raise UserError(
+            f"{work}: the best expert candidate (step {expert_step}) scores "
+            f"{env.normalize(expert_ret):.1f} normalized over {episodes} episodes, below the "
+            f"d4rl-match floor {EXPERT_FLOOR[env.name]:g}: train longer"
+        )
+    lo, hi = medium_range(env, expert_ret) if rule == "v1" else d4rl_medium_range(env)
     medium_step = None
     closest = None
     for step, ret in sorted(evals):
         if step >= expert_step:
             break
-        if not (0.2 * expert_ret <= ret <= 0.7 * expert_ret):
+        if not (0.6 * lo <= ret <= 1.4 * hi):
             continue  # far outside the band on the training evaluation: not worth measuring
         m = measured.get(step) or measure(step)
         measured[step] = m
         if lo <= m[0] <= hi:
-            medium_step = step
-            break
+            # v1: the earliest in the band; d4rl-match: the steadiest (lowest std) of them
+            if medium_step is None or m[1] < measured[medium_step][1]:
+                medium_step = step
+            if rule == "v1":
+                break
+            continue
         gap = abs(m[0] - (lo + hi) / 2)
         if closest is None or gap < closest[0]:
             closest = (gap, step)
+    if medium_step is None and (rule == "d4rl-match" or closest is None):
+        near = "" if closest is None else f" (closest: step {closest[1]})"
+        raise UserError(
+            f"no snapshot before step {expert_step} has a medium return in "
+            f"{lo:.0f}–{hi:.0f} over {episodes} fresh episodes{near}"
+        )
     if medium_step is None:
-        if closest is None:
-            raise UserError(f"no snapshot before step {expert_step} comes near a medium return")
         medium_step = closest[1]
-    out = Path(out) if out else policies_root() / env.name
+    out = Path(out) if out else env_dir(env, rule)
     out.mkdir(parents=True, exist_ok=True)
     card: dict[str, Any] = {
         "env_id": env.env_id,
@@ -125,12 +186,8 @@ def select_policies(
         "seed": state["recipe"]["seed"],
         "learner_steps_total": state["steps_done"],
         "learner_wall_s": state["wall_s"],
-        "selection": (
-            f"expert: best of the {CANDIDATES} best-evaluated snapshots over "
-            f"{episodes} fresh stochastic episodes; medium: earliest snapshot within "
-            "[1/3, 1/2] of the expert's return and [25, 60] normalized "
-            f"({lo:.0f}–{hi:.0f} here; else the closest to the middle)"
-        ),
+        "policy_set": rule,
+        "selection": _selection_text(rule, env, episodes, lo, hi),
         "retrain": _retrain_command(env, state),
         "training_evaluations": [{"step": step, "return_mean": ret} for step, ret in sorted(evals)],
         "selected_at": utc_now(),
@@ -156,10 +213,27 @@ def select_policies(
         "learner": card["learner"],
         "seed": card["seed"],
     }
-    save(t, out / "replay.hdf5", compress=True)
+    # next_observations are the next rows' observations but at episode ends: keep those only
+    save(t, out / "replay.hdf5", compress=True, compact=True)
     card["replay"] = {"file": "replay.hdf5", "transitions": medium_step}
+    card["files"] = {name: file_sha256(out / name) for name in POLICY_FILES}
     write_json(out / "card.json", card)
     return card
+
+
+def _selection_text(rule: str, env: EnvInfo, episodes: int, lo: float, hi: float) -> str:
+    expert = f"expert: best of the {CANDIDATES} best-evaluated snapshots over {episodes} "
+    expert += "fresh stochastic episodes"
+    if rule == "v1":
+        return (
+            f"{expert}; medium: earliest snapshot within [1/3, 1/2] of the expert's return "
+            f"and [25, 60] normalized ({lo:.0f}–{hi:.0f} here; else the closest to the middle)"
+        )
+    return (
+        f"{expert}, at least {EXPERT_FLOOR[env.name]:g} normalized; medium: of the snapshots "
+        f"within ±10% of D4RL's medium return {env.d4rl_medium_return:,.0f} ({lo:.0f}–{hi:.0f}), "
+        "the one with the lowest return std"
+    )
 
 
 def _retrain_command(env: EnvInfo, state: dict) -> str:
@@ -175,9 +249,9 @@ def _retrain_command(env: EnvInfo, state: dict) -> str:
     return f"{train} --steps {state['steps_done']} && dtbench behavior select {env.name}"
 
 
-def shipped_replay(env: EnvInfo) -> Trajectories | None:
-    """The shipped replay prefix of env's learner, if the policies folder has one."""
-    path = policies_root() / env.name / "replay.hdf5"
+def shipped_replay(env: EnvInfo, policy_set: str = DEFAULT_SET) -> Trajectories | None:
+    """The shipped replay prefix of env's learner, if the set's folder has one."""
+    path = env_dir(env, policy_set) / "replay.hdf5"
     return load(path) if path.is_file() else None
 
 

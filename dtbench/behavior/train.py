@@ -49,6 +49,7 @@ def train_group(
     recipe: SACRecipe | None = None,
     progress=None,
     bf16: bool | None = None,
+    eval_every: int | None = None,
 ) -> list[dict]:
     """Train (or continue) one SAC learner per (env, work dir), in lockstep, to the recipe's
     total steps. Every learner in a group has the same recipe and the same steps done."""
@@ -66,7 +67,12 @@ def train_group(
                 raise UserError(f"{work} holds a {state['env_id']} learner, not {env.env_id}")
             saved = SACRecipe(**{**state["recipe"], "net_arch": tuple(state["recipe"]["net_arch"])})
             if recipe is not None:
-                saved = SACRecipe(**{**asdict(saved), "total_steps": recipe.total_steps})
+                # what may change on resume: the budget, and how often to evaluate (evaluations
+                # draw on none of the learner's random streams)
+                kept = {"total_steps": recipe.total_steps}
+                if eval_every is not None:
+                    kept["eval_every"] = eval_every
+                saved = SACRecipe(**{**asdict(saved), **kept})
             states.append((state, saved))
             steps_done.append(int(state["steps_done"]))
         else:

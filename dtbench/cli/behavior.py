@@ -22,6 +22,11 @@ def behavior_train(
     ),
     steps: int = typer.Option(None, help="total env steps [default: the recipe's 1,000,000]"),
     seed: int = typer.Option(0, help="learner seed"),
+    eval_every: int = typer.Option(
+        None,
+        help="env steps between evaluations and actor snapshots (what select picks from) "
+        "[default: the recipe's 10,000; a resumed learner keeps its own unless given]",
+    ),
     work: Path = typer.Option(
         None, help="training directory, one env only [default: $DTBENCH_HOME/behavior/ENV-seedS]"
     ),
@@ -57,8 +62,11 @@ def behavior_train(
     if learner == "sb3" and len(infos) > 1:
         raise UserError("--learner sb3 trains one env at a time")
     works = [work] if work else [behavior_dir(i.name, seed) for i in infos]
+    if eval_every is not None and eval_every < 1:
+        raise UserError("--eval-every must be >= 1")
     recipe = replace(
-        SACRecipe(seed=seed, threads=threads), **({"total_steps": steps} if steps else {})
+        SACRecipe(seed=seed, threads=threads, eval_every=eval_every or 10_000),
+        **({"total_steps": steps} if steps else {}),
     )
     progress = progress_bar("eval return {task.fields[ret]:.0f}", "{task.fields[sps]:.0f} steps/s")
     with progress:
@@ -70,7 +78,7 @@ def behavior_train(
             from dtbench.behavior.train import train_group
 
             bf16 = None if precision == "auto" else precision == "bf16"
-            states = train_group(infos, works, recipe, progress, bf16=bf16)
+            states = train_group(infos, works, recipe, progress, bf16=bf16, eval_every=eval_every)
     for w, state in zip(works, states, strict=True):
         err.print(f"{w}: {state['steps_done']} steps, {state['wall_s'] / 60:.1f} min")
 
@@ -81,7 +89,12 @@ def behavior_select(
     work: Path = typer.Option(
         None, help="learner directory [default: $DTBENCH_HOME/behavior/ENV-seed0]"
     ),
-    out_dir: Path = typer.Option(None, "--out", help="[default: datasets/policies/ENV]"),
+    out_dir: Path = typer.Option(None, "--out", help="[default: datasets/policies/RULE/ENV]"),
+    rule: str = typer.Option(
+        "d4rl-match",
+        help="d4rl-match (medium within ±10% of D4RL's medium return, expert at D4RL's level) "
+        "or v1 (medium at 1/3–1/2 of the expert)",
+    ),
     episodes: int = typer.Option(20, help="fresh episodes to measure each candidate"),
 ) -> None:
     """Pick the expert and medium snapshots of a learner and write them with their card."""
@@ -90,7 +103,7 @@ def behavior_select(
     from dtbench.envs import get_env
 
     info = get_env(env)
-    card = select_policies(info, work or default_learner_dir(info), out_dir, episodes)
+    card = select_policies(info, work or default_learner_dir(info), out_dir, episodes, rule)
     for name in ("expert", "medium"):
         c = card[name]
         err.print(

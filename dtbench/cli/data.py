@@ -38,10 +38,16 @@ def collect(
         help="retrain the behaviour policies from "
         "scratch with the recipe (hours) instead of the shipped ones",
     ),
+    policies: str = typer.Option(
+        "d4rl-match",
+        help="behaviour policy set: d4rl-match (medium at D4RL's medium return) or v1 "
+        "(the first set, seed-study-cpu's)",
+    ),
     force: bool = typer.Option(False, "--force", help="replace an existing output file"),
 ) -> None:
     """Build a D4RL-style dataset by rolling out a behaviour policy."""
     from dtbench.behavior.levels import build_dataset, default_transitions
+    from dtbench.behavior.sets import check_set
     from dtbench.data.format import save
     from dtbench.envs import check_level, get_env
     from dtbench.fsutil import check_out_path
@@ -50,6 +56,7 @@ def collect(
     info = get_env(env)
     check_level(level)
     check_seed(seed)
+    check_set(policies)
     n = default_transitions(level) if transitions is None else transitions
     if n is not None and n <= 0:
         raise UserError(f"--transitions must be positive, got {n}")
@@ -58,10 +65,17 @@ def collect(
     path = out_path or default_dataset_path(info.name, level)
     check_out_path(path, force)
     if retrain and level != "random":
-        learner = _retrain(info, seed)
+        learner = _retrain(info, seed, policies)
     with progress_bar() as progress:
         t = build_dataset(
-            info, level, n, seed=seed, num_envs=num_envs, progress=progress, learner_dir=learner
+            info,
+            level,
+            n,
+            seed=seed,
+            num_envs=num_envs,
+            progress=progress,
+            learner_dir=learner,
+            policy_set=policies,
         )
     save(t, path)
     err.print(
@@ -70,7 +84,7 @@ def collect(
     )
 
 
-def _retrain(info, seed: int) -> Path:
+def _retrain(info, seed: int, rule: str) -> Path:
     """Run the behaviour recipe from scratch into $DTBENCH_HOME, select its policies there and
     point this process at them. Resumable: a second run continues the same training."""
     from dtbench.behavior.recipe import SACRecipe
@@ -81,7 +95,7 @@ def _retrain(info, seed: int) -> Path:
     work = behavior_dir(info.name, seed, "-retrain")
     with progress_bar() as progress:
         train_group([info], [work], SACRecipe(seed=seed), progress)
-    select_policies(info, work, retrained_policies() / info.name)
+    select_policies(info, work, retrained_policies() / info.name, rule=rule)
     os.environ["DTBENCH_POLICIES"] = str(retrained_policies())
     return work
 

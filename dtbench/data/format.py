@@ -133,9 +133,25 @@ def validate(t: Trajectories, source: str = "dataset") -> None:
         )
 
 
-def save(t: Trajectories, path: Path | str, compress: bool = False) -> Path:
+def final_observations(t: Trajectories) -> np.ndarray:
+    """The observation after each episode's last step: all of next_observations that is not
+    the next row's observation."""
+    return t.next_observations[t.episode_starts + t.episode_lengths - 1]
+
+
+def next_from_final(obs: np.ndarray, final: np.ndarray, starts, lengths) -> np.ndarray:
+    """next_observations rebuilt from observations and each episode's final observation."""
+    nxt = np.empty_like(obs)
+    nxt[:-1] = obs[1:]
+    nxt[starts + lengths - 1] = final
+    return nxt
+
+
+def save(t: Trajectories, path: Path | str, compress: bool = False, compact: bool = False) -> Path:
     """Validate and write `t` to `path` atomically (temporary file, then rename); with
-    `compress`, the arrays are stored gzip-compressed behind HDF5's shuffle filter."""
+    `compress`, the arrays are stored gzip-compressed behind HDF5's shuffle filter; with
+    `compact`, next_observations is stored as `final_observations` (one row per episode)
+    and rebuilt on load."""
     path = Path(path)
     validate(t, str(path))
     env = t.env
@@ -143,7 +159,9 @@ def save(t: Trajectories, path: Path | str, compress: bool = False) -> Path:
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
         for key in ARRAYS:
             f.create_dataset(key, data=getattr(t, key), **opts)
-        if t.next_observations is not None:
+        if t.next_observations is not None and compact:
+            f.create_dataset("final_observations", data=final_observations(t), **opts)
+        elif t.next_observations is not None:
             f.create_dataset("next_observations", data=t.next_observations, **opts)
         f.create_dataset("episode_starts", data=t.episode_starts)
         f.create_dataset("episode_lengths", data=t.episode_lengths)
@@ -218,6 +236,18 @@ def load(path: Path | str) -> Trajectories:
                 raise UserError(f"{path} lacks the '{key}' attribute")
         data = {k: f[k][()] for k in (*ARRAYS, *OPTIONAL_ARRAYS) if k in f}
         starts, lengths = f["episode_starts"][()], f["episode_lengths"][()]
+        if "final_observations" in f and "next_observations" not in f:
+            final = f["final_observations"][()]
+            if final.shape != (len(starts), data["observations"].shape[1]):
+                raise UserError(f"{path}: 'final_observations' does not fit its episodes")
+            try:
+                data["next_observations"] = next_from_final(
+                    data["observations"], final.astype(np.float32), starts, lengths
+                )
+            except IndexError:
+                raise UserError(
+                    f"{path}: episode_starts/episode_lengths run past the data"
+                ) from None
     t = Trajectories(
         **data,
         env_id=str(attrs.pop("env_id")),

@@ -43,8 +43,10 @@ def prepare_datasets(
         if path.exists():
             try:
                 t = load(path)
-                same = t.attrs.get("seed") == study.data_seed and (
-                    study.transitions is None or t.num_transitions == study.transitions
+                same = (
+                    t.attrs.get("seed") == study.data_seed
+                    and (study.transitions is None or t.num_transitions == study.transitions)
+                    and (level == "random" or t.attrs.get("policy_set", "v1") == study.policies)
                 )
             except UserError:
                 same = False
@@ -53,7 +55,12 @@ def prepare_datasets(
         if not path.exists():
             t0 = time.perf_counter()
             t = build_dataset(
-                get_env(env_name), level, study.transitions, seed=study.data_seed, progress=progress
+                get_env(env_name),
+                level,
+                study.transitions,
+                seed=study.data_seed,
+                progress=progress,
+                policy_set=study.policies,
             )
             save(t, path)
             if state is not None:

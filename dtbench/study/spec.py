@@ -6,6 +6,7 @@
     models = ["dt", "ddt"]       contexts = [20]        seeds = [0, 1]
     variants = [{}, {residual = "gated"}]     # config overrides per variant (optional)
     [data]   transitions = 3000, seed = 0     # per dataset (optional: the level's default)
+             policies = "d4rl-match"          # the behaviour policy set (or "v1")
     [train]  preset = "smoke", steps = 30, set = {lr = 1e-3}   (steps, set optional)
     [sweep]  targets = "0:120:6", episodes = 2, max_steps = 50 (targets, max_steps optional)
     [report] bootstrap = 100
@@ -22,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dtbench.behavior.sets import DEFAULT_SET, check_set
 from dtbench.envs import check_level, get_env
 from dtbench.errors import UserError
 from dtbench.evaluate.targets import check_spec
@@ -32,7 +34,7 @@ from dtbench.train.config import PRESETS, parse_overrides, resolve_config
 _KNOWN = {
     "": {"name", "description", "grid", "data", "train", "sweep", "report", "resources"},
     "grid": {"envs", "levels", "models", "contexts", "seeds", "variants"},
-    "data": {"transitions", "seed"},
+    "data": {"transitions", "seed", "policies"},
     "train": {"preset", "steps", "set"},
     "sweep": {"targets", "episodes", "max_steps"},
     "report": {"bootstrap"},
@@ -70,6 +72,7 @@ class Study:
     datasets: list[tuple[str, str]]  # (env, level)
     transitions: int | None
     data_seed: int
+    policies: str
     preset: str
     steps: int | None
     overrides: dict[str, Any]
@@ -205,6 +208,7 @@ def load_study(name_or_path: str) -> Study:
         datasets=[(e, lv) for e in envs for lv in levels],
         transitions=data.get("transitions"),
         data_seed=_int(src, "data", data, "seed", 0),
+        policies=str(data.get("policies", DEFAULT_SET)),
         preset=preset,
         steps=train.get("steps"),
         overrides=overrides,
@@ -227,6 +231,10 @@ def load_study(name_or_path: str) -> Study:
         raise UserError(f"{src}: episodes and threads_per_cell must be >= 1")
     if study.data_seed < 0:
         raise UserError(f"{src}: [data] seed must be >= 0")
+    try:
+        check_set(study.policies)
+    except UserError as e:
+        raise UserError(f"{src}: [data] policies: {e}") from None
     try:
         check_spec(study.targets)
     except UserError as e:

@@ -25,7 +25,7 @@ from dtbench.envs import get_env
 from dtbench.report.cells import build_curves
 from dtbench.report.inputs import collect_inputs
 
-POLICIES = Path(__file__).parents[3] / "datasets" / "policies"
+POLICIES = Path(__file__).parents[3] / "datasets" / "policies" / "v1"  # the set v1 used
 
 
 def split_point(env_name: str) -> float:
