@@ -122,3 +122,47 @@ def test_sweep_rejects_a_run_for_an_unknown_env(smoke_runs, tmp_path):
     (run / "run.json").write_text(json.dumps(meta))
     with pytest.raises(UserError, match="Ant-v5"):
         run_sweep(run, "100", episodes=1)
+
+
+def test_kept_checkpoints_are_swept_as_cells_of_their_own(cli, hopper_random, tmp_path):
+    """keep_checkpoints saves the weights at those steps; `sweep-rtg --checkpoint` sweeps
+    them and the report shows each step as a cell (budget curves)."""
+    run = tmp_path / "run"
+    r = cli(
+        "train",
+        hopper_random,
+        "--preset",
+        "smoke",
+        "--steps",
+        12,
+        "--out",
+        run,
+        "--set",
+        "keep_checkpoints=[4, 8]",
+    )
+    assert r.code == 0, r.err
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == [
+        "step_00000004.safetensors",
+        "step_00000008.safetensors",
+    ]
+    for step in (4, 8, None):
+        extra = [] if step is None else ["--checkpoint", step]
+        r = cli("sweep-rtg", run, "--targets", "0:120:5", "--episodes", 3, "--max-steps", 5, *extra)
+        assert r.code == 0, r.err
+    p4 = json.loads((run / "sweep-step4" / "sweep.json").read_text())["protocol"]
+    assert p4["checkpoint"] == "step 4" and p4["train_steps"] == 4
+    r = cli("sweep-rtg", run, "--checkpoint", 5)
+    assert r.code == 2 and "kept steps: 4, 8" in r.err
+    r = cli(
+        "report",
+        run,
+        tmp_path / "run" / "sweep-step4",
+        tmp_path / "run" / "sweep-step8",
+        "--out",
+        tmp_path / "rep",
+        "--bootstrap",
+        20,
+    )
+    assert r.code == 0, r.err
+    labels = pd.read_csv(tmp_path / "rep" / "tables" / "scores.csv").label.tolist()
+    assert sorted(labels) == ["dt K=5", "dt K=5 (weights=step 4)", "dt K=5 (weights=step 8)"]

@@ -24,6 +24,9 @@ def sweep_rtg(
     ),
     no_bf16: bool = typer.Option(False, "--no-bf16", help="the same as --precision fp32"),
     max_steps: int = typer.Option(None, help="cap episodes below the env's 1000 steps"),
+    checkpoint: int = typer.Option(
+        None, help="sweep the weights kept at this training step (keep_checkpoints)"
+    ),
     force: bool = typer.Option(False, "--force", help="replace an existing sweep directory"),
 ) -> None:
     """Evaluate a trained model across many target returns at once."""
@@ -43,7 +46,7 @@ def sweep_rtg(
     if max_steps is not None and max_steps < 1:
         raise UserError("--max-steps must be >= 1")
     read_run(run)
-    out_path = out_dir or Path(run) / "sweep"
+    out_path = out_dir or Path(run) / ("sweep" if checkpoint is None else f"sweep-step{checkpoint}")
     check_out_path(out_path, force)
     with progress_bar() as progress:
         s = run_sweep(
@@ -55,6 +58,7 @@ def sweep_rtg(
             bf16=bf16,
             max_steps=max_steps,
             progress=progress,
+            step=checkpoint,
         )
     write_sweep(s, out_path, force=force)
     p = s.protocol

@@ -12,7 +12,14 @@ import torch
 from dtbench.errors import UserError
 from dtbench.train.checkpoint import load_weights, read_checkpoint
 from dtbench.train.config import TrainConfig
-from dtbench.train.rundir import CHECKPOINT, WEIGHTS, read_run, run_config
+from dtbench.train.rundir import (
+    CHECKPOINT,
+    WEIGHTS,
+    kept_steps,
+    kept_weights,
+    read_run,
+    run_config,
+)
 
 
 @dataclass
@@ -29,15 +36,22 @@ class TrainedPolicy:
     meta: dict[str, Any]
 
 
-def load_policy(run: Path, device: str = "cpu") -> TrainedPolicy:
-    """The run's final weights, or its latest checkpoint when it has not finished."""
+def load_policy(run: Path, device: str = "cpu", step: int | None = None) -> TrainedPolicy:
+    """The run's final weights, or its latest checkpoint when it has not finished; with
+    `step`, the weights kept at that step (`keep_checkpoints`)."""
     from dtbench.models import build_model
 
     run = Path(run)
     meta = read_run(run)
     cfg = run_config(meta)
     model = build_model(cfg.model)
-    if (run / WEIGHTS).is_file():
+    if step is not None:
+        path = kept_weights(run, step)
+        if not path.is_file():
+            have = ", ".join(map(str, kept_steps(run))) or "none"
+            raise UserError(f"{run} kept no weights at step {step} (kept steps: {have})")
+        state, which = load_weights(path), f"step {step}"
+    elif (run / WEIGHTS).is_file():
         state, which = load_weights(run / WEIGHTS), "final"
     elif (run / CHECKPOINT).is_file():
         ckpt = read_checkpoint(run / CHECKPOINT)

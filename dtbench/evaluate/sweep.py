@@ -30,6 +30,7 @@ def run_sweep(
     max_steps: int | None = None,
     progress=None,
     policy: TrainedPolicy | None = None,
+    step: int | None = None,
 ) -> Sweep:
     """Evaluate the run's model (final weights, else latest checkpoint) at every target.
 
@@ -39,7 +40,7 @@ def run_sweep(
     if episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {episodes}")
     dev = pick_device(device)
-    policy = policy or load_policy(run, device="cpu")
+    policy = policy or load_policy(run, device="cpu", step=step)
     env = check_env(policy)
     data = policy.meta["dataset"]
     tgts = parse_targets(targets, env, data["return_min"], data["return_max"])
@@ -87,7 +88,7 @@ def run_sweep(
         "timestep_embedding": cfg.model.timestep_embedding,
         "residual": cfg.model.residual,
         "train_seed": cfg.seed,
-        "train_steps": policy.meta.get("steps_done", cfg.steps),
+        "train_steps": step if step is not None else policy.meta.get("steps_done", cfg.steps),
         "checkpoint": policy.checkpoint,
         "env_id": env.env_id,
         "dataset_level": data["level"],

@@ -34,7 +34,10 @@ def config_of(it: Item) -> dict:
         flat = {**cfg.pop("model"), **cfg}
     else:
         flat = {k: p[k] for k in ("model", "context", "timestep_embedding", "residual") if k in p}
-    return {k: v for k, v in flat.items() if k not in RUN_MECHANICS}
+    out = {k: v for k, v in flat.items() if k not in RUN_MECHANICS and k != "keep_checkpoints"}
+    if p.get("checkpoint", "final") != "final":  # not the run's final weights: say which
+        out["weights"] = p["checkpoint"]
+    return out
 
 
 @dataclass
@@ -114,7 +117,7 @@ def _labels(curves: list[Curve]) -> None:
     for k in keys:
         counts = Counter(json.dumps(c.config.get(k), sort_keys=True) for c in curves)
         if len(counts) > 1:
-            usual[k] = min(counts, key=lambda v: (-counts[v], v))
+            usual[k] = min(counts, key=lambda v: (-counts[v], v != "null", v))
     for c in curves:
         extra = [
             f"{SHORT.get(k, k)}={_short(c.config[k])}"

@@ -66,7 +66,8 @@ def collect_inputs(paths: list[Path]) -> Inputs:
 
     def add(sweep_dir: Path, run_hint: Path | None, source: str) -> None:
         s = read_sweep(sweep_dir)
-        key = str(Path(s.protocol.get("run", sweep_dir)))
+        # one sweep per run and weights: a run's kept checkpoints are sweeps of their own
+        key = f"{Path(s.protocol.get('run', sweep_dir))}|{s.protocol.get('checkpoint')}"
         if key in seen:
             found.skipped.append((source, f"same run as {seen[key]}"))
             return

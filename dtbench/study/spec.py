@@ -175,7 +175,7 @@ def load_study(name_or_path: str) -> Study:
         if "context" in v and grid.get("contexts") is not None:
             raise UserError(
                 f"{src}: variant {v} sets context, which [grid] contexts also sets: give K in "
-                "one place (contexts, or a model table like {model = \"dt\", context = 1})"
+                'one place (contexts, or a model table like {model = "dt", context = 1})'
             )
         variants.append(tuple(sorted(v.items())))
     train = doc.get("train", {})

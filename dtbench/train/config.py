@@ -34,6 +34,8 @@ class TrainConfig:
     # batch_size × match_targets / K segments, so that it sees as many action targets per
     # step as a K = match_targets run (0 = off)
     match_targets: int = 0
+    # steps whose weights are kept in RUN/checkpoints/ for later sweeps (budget curves)
+    keep_checkpoints: tuple[int, ...] = ()
 
     @property
     def effective_batch(self) -> int:
@@ -43,6 +45,12 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         check_types(self)
+        keep = self.keep_checkpoints
+        if not isinstance(keep, list | tuple) or not all(
+            isinstance(s, int) and not isinstance(s, bool) and s >= 1 for s in keep
+        ):
+            raise ValueError(f"keep_checkpoints must be a list of steps >= 1, got {keep!r}")
+        object.__setattr__(self, "keep_checkpoints", tuple(sorted(set(keep))))
         checks = [
             (self.steps >= 1, "steps must be >= 1"),
             (self.batch_size >= 1, "batch_size must be >= 1"),

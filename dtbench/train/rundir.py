@@ -27,6 +27,22 @@ RUN_JSON = "run.json"
 METRICS = "metrics.csv"
 CHECKPOINT = "checkpoint.pt"
 WEIGHTS = "model.safetensors"
+KEPT = "checkpoints"  # RUN/checkpoints/step_NNNNNNNN.safetensors: the keep_checkpoints steps
+
+
+def kept_weights(run: Path, step: int) -> Path:
+    return Path(run) / KEPT / f"step_{step:08d}.safetensors"
+
+
+def kept_steps(run: Path) -> list[int]:
+    folder = Path(run) / KEPT
+    return (
+        sorted(int(p.stem[5:]) for p in folder.glob("step_*.safetensors"))
+        if folder.is_dir()
+        else []
+    )
+
+
 DATASET_KEYS = ("env_id", "level", "fingerprint", "return_min", "return_max", "return_mean")
 
 

@@ -28,6 +28,7 @@ from dtbench.train.rundir import (
     RUN_JSON,
     WEIGHTS,
     file_fingerprint,
+    kept_weights,
     read_metrics,
     read_run,
     run_config,
@@ -193,6 +194,8 @@ class TrainingRun:
                     t_log, step_log, loss_sum, n_loss = now, self.step, 0.0, 0
                 if cfg.eval_every and self.step % cfg.eval_every == 0:
                     self.evaluate()
+                if self.step in cfg.keep_checkpoints:
+                    self.save_weights(kept_weights(self.run, self.step))
                 if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
                     self.save_checkpoint()
                 if on_step is not None:
@@ -244,11 +247,14 @@ class TrainingRun:
             "step,target,return_mean,return_std,normalized_mean,episodes\n" + "\n".join(rows) + "\n"
         )
 
-    def finish(self, result: dict) -> None:
+    def save_weights(self, path: Path) -> None:
         from safetensors.torch import save_file
 
         state = {k: v.detach().cpu().contiguous() for k, v in self.model.state_dict().items()}
-        write_with(self.run / WEIGHTS, lambda p: save_file(state, p))
+        write_with(path, lambda p: save_file(state, p))
+
+    def finish(self, result: dict) -> None:
+        self.save_weights(self.run / WEIGHTS)
         self.meta.update(
             status="finished",
             finished_at=utc_now(),
