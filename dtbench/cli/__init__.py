@@ -12,7 +12,7 @@ import sys
 import typer
 from rich.markup import escape
 
-from dtbench.cli import behavior, bench, data, evaluate, report, study, train  # noqa: F401
+from dtbench.cli import behavior, bench, data, evaluate, models, report, study, train  # noqa: F401
 from dtbench.cli.common import app, err
 from dtbench.errors import UserError
 from dtbench.fsutil import REFUSALS as _REFUSALS

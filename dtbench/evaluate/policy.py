@@ -44,7 +44,7 @@ def load_policy(run: Path, device: str = "cpu", step: int | None = None) -> Trai
     run = Path(run)
     meta = read_run(run)
     cfg = run_config(meta)
-    model = build_model(cfg.model)
+    model = build_model(cfg.model, meta.get("model_source"))
     if step is not None:
         path = kept_weights(run, step)
         if not path.is_file():

@@ -14,17 +14,23 @@ if TYPE_CHECKING:
     from torch import nn
 
 
-def model_class(name: str) -> type[nn.Module]:
-    from dtbench.models.ddt import StateActionTransformer
-    from dtbench.models.dt import DecisionTransformer
+def model_class(name: str, recorded: dict | None = None) -> type[nn.Module]:
+    from dtbench.models.registry import load_class
 
-    return {"dt": DecisionTransformer, "ddt": StateActionTransformer, "bc": StateActionTransformer}[
-        name
-    ]
+    return load_class(name, recorded)
 
 
-def build_model(cfg: ModelConfig) -> nn.Module:
-    return model_class(cfg.model)(cfg)
+def build_model(cfg: ModelConfig, recorded: dict | None = None) -> nn.Module:
+    """The model of `cfg`; a plugin that fails to build is a one-line error naming it."""
+    cls = model_class(cfg.model, recorded)
+    try:
+        return cls(cfg)
+    except Exception as e:
+        if cfg.model in ("dt", "ddt", "bc"):
+            raise
+        from dtbench.errors import UserError
+
+        raise UserError(f"model '{cfg.model}' failed to build: {type(e).__name__}: {e}") from None
 
 
 def count_parameters(model: nn.Module) -> int:

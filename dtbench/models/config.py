@@ -2,10 +2,18 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-MODEL_NAMES = ("dt", "ddt", "bc")
+MODEL_NAMES = ("dt", "ddt", "bc")  # the built-ins; plugins: dtbench/models/registry.py
+
+
+def known_model(name: str) -> bool:
+    from dtbench.models.registry import known
+
+    return isinstance(name, str) and known(name)
+
+
 _TYPES = {"int": (int,), "float": (int, float), "str": (str,), "bool": (bool,)}
 
 
@@ -47,11 +55,17 @@ class ModelConfig:
     # paper's gym code (its GPT2Model initialises itself; its nn.Linear/nn.Embedding not)
     init: str = "gpt2"
     rtg_clip: str = "none"  # ddt: none | data (clip the conditioning return to the data's)
+    options: dict = field(default_factory=dict)  # a plugin model's own settings
 
     def __post_init__(self) -> None:
         check_types(self)
         checks = [
-            (self.model in MODEL_NAMES, f"model must be one of {', '.join(MODEL_NAMES)}"),
+            (
+                known_model(self.model),
+                f"unknown model '{self.model}': one of {', '.join(MODEL_NAMES)}, an installed "
+                "dtbench.models entry point, or package.module:Name",
+            ),
+            (isinstance(self.options, dict), "options must be a table of the model's settings"),
             (self.context >= 1, "context must be >= 1"),
             (self.n_layer >= 1 and self.n_head >= 1, "layers and heads must be >= 1"),
             (self.d_model % self.n_head == 0, "width must be a multiple of heads"),

@@ -22,6 +22,7 @@ RUN_MECHANICS = {"seed", "device", "threads", "checkpoint_every", "log_every", "
 RUN_MECHANICS |= {"eval_episodes", "obs_dim", "act_dim"}
 # shown by name in every label
 ALWAYS = ("model", "context")
+_EMPTY = ("null", "{}", "[]", "\"\"")  # on a tie, an unset value is the usual one
 SHORT = {"timestep_embedding": "ts", "residual": "res", "top_percent": "top%", "d_model": "width"}
 SHORT |= {"n_layer": "layers", "n_head": "heads", "head_layers": "head"}
 
@@ -117,7 +118,7 @@ def _labels(curves: list[Curve]) -> None:
     for k in keys:
         counts = Counter(json.dumps(c.config.get(k), sort_keys=True) for c in curves)
         if len(counts) > 1:
-            usual[k] = min(counts, key=lambda v: (-counts[v], v != "null", v))
+            usual[k] = min(counts, key=lambda v: (-counts[v], v not in _EMPTY, v))
     for c in curves:
         extra = [
             f"{SHORT.get(k, k)}={_short(c.config[k])}"
@@ -136,6 +137,8 @@ def _model_specific_default(c: Curve, key: str) -> bool:
 
 
 def _short(v) -> str:
+    if isinstance(v, dict | list):
+        return json.dumps(v, sort_keys=True)
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 

@@ -27,7 +27,7 @@ from dtbench.behavior.sets import DEFAULT_SET, check_set
 from dtbench.envs import check_level, get_env
 from dtbench.errors import UserError
 from dtbench.evaluate.targets import check_spec
-from dtbench.models.config import MODEL_NAMES
+from dtbench.models.config import MODEL_NAMES, known_model
 from dtbench.paths import studies_root
 from dtbench.train.config import PRESETS, parse_overrides, resolve_config
 
@@ -158,8 +158,11 @@ def load_study(name_or_path: str) -> Study:
     models = lst("models")
     for m in models:
         name = m.get("model") if isinstance(m, dict) else m
-        if name not in MODEL_NAMES:
-            raise UserError(f"{src}: unknown model '{name}' (choose from {', '.join(MODEL_NAMES)})")
+        if not isinstance(name, str) or not known_model(name):
+            raise UserError(
+                f"{src}: unknown model '{name}' (built in: {', '.join(MODEL_NAMES)}; or an "
+                "installed dtbench.models entry point, or package.module:Name)"
+            )
     contexts = lst("contexts", [None])
     for k in contexts:
         if k is not None and (not isinstance(k, int) or k < 1):

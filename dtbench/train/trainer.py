@@ -19,6 +19,7 @@ from dtbench.device import autocast, pick_device, use_bf16
 from dtbench.errors import UserError
 from dtbench.fsutil import check_out_path, save_torch, write_json, write_with
 from dtbench.models import build_model, count_parameters
+from dtbench.models.registry import resolve as resolve_model
 from dtbench.provenance import command_line, package_versions, utc_now
 from dtbench.train.checkpoint import read_checkpoint
 from dtbench.train.config import TrainConfig
@@ -71,7 +72,8 @@ class TrainingRun:
         self.device = pick_device(cfg.device)
         self.bf16 = use_bf16(cfg.bf16, self.device)
         torch.manual_seed(cfg.seed)
-        self.model = build_model(cfg.model).to(self.device)
+        self.model = build_model(cfg.model, meta.get("model_source")).to(self.device)
+        self.own_loss = callable(getattr(self.model, "loss", None))
         episodes = (
             None if cfg.top_percent >= 100 else top_episodes(data.episode_returns, cfg.top_percent)
         )
@@ -159,8 +161,11 @@ class TrainingRun:
             while self.step < cfg.steps:
                 batch = self.sampler.sample(cfg.effective_batch).to(self.device)
                 with autocast(self.device, self.bf16):
-                    pred = self.model(batch.states, batch.actions, batch.rtg, batch.timesteps)
-                loss = action_loss(pred, batch)
+                    if self.own_loss:  # a model that defines its own objective
+                        loss = self.model.loss(batch).float()
+                    else:
+                        pred = self.model(batch.states, batch.actions, batch.rtg, batch.timesteps)
+                        loss = action_loss(pred, batch)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
@@ -294,6 +299,7 @@ def new_run_meta(cfg: TrainConfig, dataset: Path, data: Trajectories, n_params: 
         "state_std": std.tolist(),
         "rtg_scale": data.env.rtg_scale,
         "parameters": n_params,
+        "model_source": resolve_model(cfg.model.model).to_dict(),
         "package_versions": package_versions(),
         "command_line": command_line(),
         "created_at": utc_now(),

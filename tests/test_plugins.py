@@ -1,0 +1,145 @@
+"""Models from outside dtbench: `package.module:Name`, entry points, and the interface checks."""
+
+import json
+import sys
+import textwrap
+
+import pandas as pd
+import pytest
+
+PLUGIN = textwrap.dedent(
+    """
+    import torch
+    from torch import nn
+
+    class TinyMLP(nn.Module):
+        uses_rtg = True
+
+        def __init__(self, cfg):
+            super().__init__()
+            w = int(cfg.options.get("width", 16))
+            self.net = nn.Sequential(
+                nn.Linear(cfg.obs_dim + 1, w), nn.ReLU(), nn.Linear(w, cfg.act_dim), nn.Tanh()
+            )
+
+        def forward(self, states, actions, rtg, timesteps):
+            return self.net(torch.cat([states, rtg], -1))
+
+        def predict_last(self, states, actions, rtg, timesteps):
+            return self.forward(states, actions, rtg, timesteps)[:, -1]
+
+    class WrongShape(TinyMLP):
+        def forward(self, states, actions, rtg, timesteps):
+            return super().forward(states, actions, rtg, timesteps)[:, :, :1]
+
+    class Peeks(TinyMLP):  # position t reads the mean of the whole segment: not causal
+        def forward(self, states, actions, rtg, timesteps):
+            s = states + states.mean(1, keepdim=True)
+            return self.net(torch.cat([s, rtg], -1))
+
+    class MakesNaN(TinyMLP):
+        def forward(self, states, actions, rtg, timesteps):
+            return super().forward(states, actions, rtg, timesteps) * float("nan")
+    """
+)
+
+
+@pytest.fixture
+def plugin(tmp_path, monkeypatch):
+    (tmp_path / "myplugin.py").write_text(PLUGIN)
+    (tmp_path / "broken.py").write_text("raise RuntimeError('cannot even import')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield "myplugin"
+    for m in ("myplugin", "broken"):
+        sys.modules.pop(m, None)
+
+
+def test_a_module_model_trains_sweeps_and_reports_beside_dt(cli, plugin, hopper_random, tmp_path):
+    runs = tmp_path / "runs"
+    for model, opts in (("myplugin:TinyMLP", ["--set", 'options={"width": 8}']), ("dt", [])):
+        out = runs / model.replace(":", "-")
+        r = cli(
+            "train",
+            hopper_random,
+            "--model",
+            model,
+            "--preset",
+            "smoke",
+            "--steps",
+            4,
+            *opts,
+            "--out",
+            out,
+        )
+        assert r.code == 0, r.err
+        r = cli("sweep-rtg", out, "--targets", "0:120:5", "--episodes", 3, "--max-steps", 5)
+        assert r.code == 0, r.err
+    meta = json.loads((runs / "myplugin-TinyMLP" / "run.json").read_text())
+    assert meta["model_source"] == {
+        "name": "myplugin:TinyMLP",
+        "target": "myplugin:TinyMLP",
+        "source": "module",
+        "package": "myplugin",
+    }
+    assert meta["config"]["model"]["options"] == {"width": 8}
+    r = cli("report", runs, "--out", tmp_path / "rep", "--bootstrap", 20)
+    assert r.code == 0, r.err
+    labels = set(pd.read_csv(tmp_path / "rep" / "tables" / "scores.csv").label)
+    assert labels == {'myplugin:TinyMLP K=5 (options={"width": 8})', "dt K=5"}
+
+
+def test_a_run_whose_plugin_is_gone_names_the_package(
+    cli, plugin, hopper_random, tmp_path, monkeypatch
+):
+    run = tmp_path / "run"
+    r = cli(
+        "train",
+        hopper_random,
+        "--model",
+        "myplugin:TinyMLP",
+        "--preset",
+        "smoke",
+        "--steps",
+        2,
+        "--out",
+        run,
+    )
+    assert r.code == 0, r.err
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p != str(tmp_path)])
+    sys.modules.pop("myplugin", None)
+    r = cli("sweep-rtg", run, "--episodes", 1, "--max-steps", 5)
+    assert r.code == 2 and "needs package myplugin" in r.err and "Traceback" not in r.err
+
+
+@pytest.mark.parametrize(
+    "name, words",
+    [
+        ("myplugin:TinyMLP", None),
+        ("myplugin:WrongShape", "forward shapes"),
+        ("myplugin:Peeks", "causal"),
+        ("myplugin:MakesNaN", "forward shapes"),
+        ("broken:Model", "cannot even import"),
+        ("myplugin:Missing", "has no Missing"),
+        ("nosuchmodel", "not an entry point"),
+    ],
+)
+def test_check_model_names_the_failed_check(cli, plugin, name, words):
+    r = cli("check-model", name)
+    if words is None:
+        assert r.code == 0 and "passes all 7 checks" in r.err, r.err
+    else:
+        assert r.code == 2 and words in r.err.strip().splitlines()[-1], r.err
+
+
+def test_models_lists_the_builtins_and_entry_points(cli):
+    r = cli("models", "--json")
+    rows = json.loads(r.out)
+    assert [x["name"] for x in rows[:3]] == ["dt", "ddt", "bc"]
+    assert all(x["source"] == "built-in" for x in rows[:3])
+    assert all(x["source"] == "entry point" for x in rows[3:])
+
+
+def test_an_unknown_model_in_train_and_study_is_one_line(cli, hopper_random, tmp_path):
+    r = cli("train", hopper_random, "--model", "gpt9", "--out", tmp_path / "x")
+    assert r.code == 2 and "unknown model 'gpt9'" in r.err
+    assert not (tmp_path / "x").exists()
