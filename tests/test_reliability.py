@@ -404,3 +404,18 @@ def test_damaged_study_state_and_policy_card_are_named(cli, tmp_path, monkeypatc
     monkeypatch.setenv("DTBENCH_POLICIES", str(policies))
     r = cli("collect", "hopper", "medium", "-n", 100, "--out", tmp_path / "m.hdf5")
     one_line_error(r, "card.json", "damaged")
+
+
+def test_the_wheel_lists_every_package():
+    """pyproject lists its packages (dtbench._data maps datasets/ into the wheel): a new
+    subpackage left out of the list would be missing from a non-editable install."""
+    import tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    listed = set(
+        tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    found = {"dtbench"} | {
+        f"dtbench.{p.parent.name}" for p in (root / "dtbench").glob("*/__init__.py")
+    }
+    assert listed == found | {"dtbench._data"}

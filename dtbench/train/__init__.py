@@ -1,0 +1,1 @@
+"""Training: configs, launch files, the loop, run directories."""
