@@ -54,7 +54,7 @@ def smoke_runs(hopper_random, tmp_path_factory) -> dict:
 
     root = tmp_path_factory.mktemp("runs")
     runs = {}
-    for model in ("dt", "ddt", "bc"):
+    for model in ("dt", "ddt", "bc", "rvs"):
         cfg = resolve_config("smoke", model, 11, 3, {"steps": 20, "bf16": "off"})
         tr, _ = start_run(hopper_random, cfg, root / model)
         tr.finish(tr.train())

@@ -163,7 +163,7 @@ def test_fast_dropout_rate_and_scale():
 
 
 def test_config_rejects_bad_values():
-    with pytest.raises(ValueError, match="model must be"):
+    with pytest.raises(ValueError, match="unknown model"):
         ModelConfig(model="gpt")
     with pytest.raises(ValueError, match="multiple of heads"):
         ModelConfig(d_model=30, n_head=4)
@@ -229,3 +229,26 @@ def test_ddt_rtg_clip_holds_the_return_inside_the_data():
     assert len([x for x in m.predict_action if isinstance(x, torch.nn.Linear)]) == 1
     with pytest.raises(ValueError, match="ddt only"):
         ModelConfig(model="dt", rtg_clip="data")
+
+
+def test_rvs_conditions_on_the_average_return_to_go_and_has_no_history():
+    from dtbench.data.sampler import Batch
+
+    cfg = ModelConfig(model="rvs", obs_dim=11, act_dim=3, context=4, mlp_width=32)
+    m = build_model(cfg).eval()
+    rtg = torch.full((1, 4, 1), 0.5)
+    t = torch.tensor([[0, 500, 900, 999]])
+    c = m._condition(rtg, t)[0, :, 0]
+    torch.testing.assert_close(c, 0.5 * 1000 / torch.tensor([1000.0, 500.0, 100.0, 1.0]))
+    total = build_model(ModelConfig(model="rvs", rtg_conditioning="total", mlp_width=32))
+    torch.testing.assert_close(total._condition(rtg, t), rtg)
+    s, a = torch.randn(2, 4, 11), torch.randn(2, 4, 3)
+    r, ts = torch.rand(2, 4, 1), torch.arange(4).repeat(2, 1)
+    full = m(s, a, r, ts)
+    s2 = s.clone()
+    s2[:, :3] = 9.0  # no history: earlier steps change nothing at the last
+    torch.testing.assert_close(m.predict_last(s2, a, r, ts), full[:, -1])
+    # the Gaussian NLL of actions at the mean with std 1: 0.5·log(2π) per dim
+    mask = torch.ones(2, 4, dtype=torch.bool)
+    loss = m.loss(Batch(s, m._mean(s, r, ts).detach(), r, ts, mask))
+    assert float(loss) == pytest.approx(3 * 0.5 * np.log(2 * np.pi), rel=1e-5)

@@ -123,7 +123,7 @@ def test_non_finite_actions_are_a_user_error():
         )
 
 
-@pytest.mark.parametrize("model", ["dt", "ddt", "bc"])
+@pytest.mark.parametrize("model", ["dt", "ddt", "bc", "rvs"])
 def test_batched_engine_matches_the_serial_loop_on_hopper(smoke_runs, model):
     policy = load_policy(smoke_runs[model])
     targets = np.array([100.0, 100.0, 2000.0, 3600.0])

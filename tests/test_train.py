@@ -40,7 +40,7 @@ def train_to_end(dataset, cfg, run, **kw):
     return tr
 
 
-@pytest.mark.parametrize("model", ["dt", "ddt", "bc"])
+@pytest.mark.parametrize("model", ["dt", "ddt", "bc", "rvs"])
 def test_interrupted_and_resumed_run_ends_with_identical_weights(tmp_path, hopper_random, model):
     cfg = tiny_config(model)
     train_to_end(hopper_random, cfg, tmp_path / "a")
@@ -237,7 +237,7 @@ def test_train_cli_resume_and_errors(cli, tmp_path, hopper_random):
     r = cli("train", "--resume", run)  # already finished: nothing to do, still exit 0
     assert r.code == 0, r.err
     bad = [
-        (["train", hopper_random, "--model", "gpt", "--out", tmp_path / "x"], "model must be"),
+        (["train", hopper_random, "--model", "gpt", "--out", tmp_path / "x"], "unknown model"),
         (["train", hopper_random, "--preset", "huge", "--out", tmp_path / "x"], "unknown preset"),
         (["train", hopper_random, "--set", "lr", "--out", tmp_path / "x"], "key=value"),
         (["train", hopper_random, "--set", "foo=1", "--out", tmp_path / "x"], "unknown key"),

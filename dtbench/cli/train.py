@@ -19,7 +19,13 @@ def train(
         help="a TOML file of these flags (keys: dataset, model, preset, context, steps, seed, "
         "out, set = {...}, ...), or a run's run.json to re-launch its config; flags win",
     ),
-    model: str = typer.Option(None, "--model", "-m", help="dt, ddt or bc [default: dt]"),
+    model: str = typer.Option(
+        None,
+        "--model",
+        "-m",
+        help="dt, ddt, bc, rvs, an installed plugin's name (dtbench models), or "
+        "package.module:Name [default: dt]",
+    ),
     preset: str = typer.Option(
         None, help="smoke (seconds), cpu (minutes), paper (published) [default: cpu]"
     ),

@@ -26,7 +26,7 @@ def build_model(cfg: ModelConfig, recorded: dict | None = None) -> nn.Module:
     try:
         return cls(cfg)
     except Exception as e:
-        if cfg.model in ("dt", "ddt", "bc"):
+        if cfg.model in MODEL_NAMES:
             raise
         from dtbench.errors import UserError
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-MODEL_NAMES = ("dt", "ddt", "bc")  # the built-ins; plugins: dtbench/models/registry.py
+MODEL_NAMES = ("dt", "ddt", "bc", "rvs")  # the built-ins; plugins: dtbench/models/registry.py
 
 
 def known_model(name: str) -> bool:
@@ -55,6 +55,9 @@ class ModelConfig:
     # paper's gym code (its GPT2Model initialises itself; its nn.Linear/nn.Embedding not)
     init: str = "gpt2"
     rtg_clip: str = "none"  # ddt: none | data (clip the conditioning return to the data's)
+    mlp_width: int = 1024  # rvs: hidden width (RvS-R for D4RL gym: 2 × 1024)
+    mlp_layers: int = 2  # rvs: hidden layers
+    rtg_conditioning: str = "average"  # rvs: average (RvS's default) | total (DT's)
     options: dict = field(default_factory=dict)  # a plugin model's own settings
 
     def __post_init__(self) -> None:
@@ -66,6 +69,11 @@ class ModelConfig:
                 "dtbench.models entry point, or package.module:Name",
             ),
             (isinstance(self.options, dict), "options must be a table of the model's settings"),
+            (self.mlp_width >= 1 and self.mlp_layers >= 1, "mlp_width and mlp_layers must be >= 1"),
+            (
+                self.rtg_conditioning in ("average", "total"),
+                "rtg_conditioning must be average or total",
+            ),
             (self.context >= 1, "context must be >= 1"),
             (self.n_layer >= 1 and self.n_head >= 1, "layers and heads must be >= 1"),
             (self.d_model % self.n_head == 0, "width must be a multiple of heads"),

@@ -18,6 +18,7 @@ BUILTIN = {
     "dt": "dtbench.models.dt:DecisionTransformer",
     "ddt": "dtbench.models.ddt:StateActionTransformer",
     "bc": "dtbench.models.ddt:StateActionTransformer",
+    "rvs": "dtbench.models.rvs:RvS",
 }
 GROUP = "dtbench.models"
 _REF = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")

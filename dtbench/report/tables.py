@@ -129,8 +129,8 @@ def twins_table(curves: list[Curve]) -> pd.DataFrame:
     and schedule on the same dataset) at every target: what conditioning adds, paired."""
     bcs = {_twin_key(c): c for c in curves if c.model == "bc"}
     rows = []
-    for c in curves:
-        twin = bcs.get(_twin_key(c)) if c.model != "bc" else None
+    for c in curves:  # bc shares its network with dt and ddt only
+        twin = bcs.get(_twin_key(c)) if c.model in ("dt", "ddt") else None
         if twin is None or list(twin.targets) != list(c.targets):
             continue
         for t in c.targets:
