@@ -414,3 +414,28 @@ def test_a_cell_whose_folder_holds_another_config_is_refused_not_overwritten(cli
         for c in state.values()
     )
     assert weights and all(p.read_bytes() == b for p, b in weights.items())  # untouched
+
+
+def test_a_study_sweeps_the_kept_checkpoints_of_each_cell(cli, tmp_path):
+    """keep_checkpoints in [train] set: every cell is swept at those steps too (budget
+    curves), a re-run finds them all done, and the report has a cell per step."""
+    text = (
+        tiny(tmp_path)
+        .read_text()
+        .replace(
+            "set = { checkpoint_every = 20, log_every = 20 }",
+            "set = { checkpoint_every = 20, log_every = 20, keep_checkpoints = [10, 20] }",
+        )
+        .replace('models = ["dt", "ddt"]', 'models = ["dt"]')
+    )
+    path = tmp_path / "budget.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    r = cli("study", path, "--out", out, "--workers", 1)
+    assert r.code == 0, r.err
+    run = out / "runs" / "hopper-random__dt__seed0"
+    assert {p.name for p in run.glob("sweep*")} == {"sweep", "sweep-step10", "sweep-step20"}
+    r = cli("study", path, "--out", out, "--workers", 1)
+    assert r.code == 0 and "nothing to do" in r.err
+    labels = set(pd.read_csv(out / "report" / "tables" / "scores.csv").label)
+    assert labels == {"dt K=5", "dt K=5 (weights=step 10)", "dt K=5 (weights=step 20)"}

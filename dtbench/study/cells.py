@@ -58,7 +58,8 @@ def finished_cell(job: Job) -> dict[str, Any] | None:
     from dtbench.train.rundir import WEIGHTS, read_run
 
     run = Path(job.run)
-    if not ((run / "sweep" / "sweep.json").is_file() and (run / WEIGHTS).is_file()):
+    swept = all((run / d / "sweep.json").is_file() for d, _ in sweeps_of(job))
+    if not (swept and (run / WEIGHTS).is_file()):
         return None
     try:
         meta = read_run(run)
@@ -75,6 +76,13 @@ def finished_cell(job: Job) -> dict[str, Any] | None:
     except (ValueError, KeyError, TypeError):
         pass
     return done
+
+
+def sweeps_of(job: Job) -> list[tuple[str, int | None]]:
+    """(directory, kept step) of every sweep a cell makes: its final weights, and each step
+    its config keeps (keep_checkpoints: budget curves)."""
+    keep = job.config.get("keep_checkpoints") or ()
+    return [("sweep", None)] + [(f"sweep-step{n}", int(n)) for n in keep]
 
 
 def run_cell(job: Job) -> dict[str, Any]:
@@ -113,8 +121,11 @@ def run_cell(job: Job) -> dict[str, Any]:
         if tr is not None:
             tr.finish(tr.train())
         t1 = time.perf_counter()
-        s = run_sweep(run, job.targets, job.episodes, max_steps=job.max_steps)
-        write_sweep(s, run / "sweep", force=True)
+        for folder, step in sweeps_of(job):
+            if tr is None and (run / folder / "sweep.json").is_file():
+                continue  # trained before and swept before
+            s = run_sweep(run, job.targets, job.episodes, max_steps=job.max_steps, step=step)
+            write_sweep(s, run / folder, force=True)
         t2 = time.perf_counter()
         return {
             "status": "done",
