@@ -256,6 +256,12 @@ def test_target_specs_are_normalized_unless_marked_raw():
     )
     np.testing.assert_allclose(parse_targets("raw:3600,1800", env, 0, 1), [3600, 1800])
     np.testing.assert_allclose(parse_targets("raw:0:3000:4", env, 0, 1), [0, 1000, 2000, 3000])
+    both = parse_targets("0:100:3+raw:3600,1800", env, 0, 1)
+    np.testing.assert_allclose(
+        both, sorted([*(env.ref_min + np.array([0, 0.5, 1]) * span), 1800, 3600])
+    )
+    with pytest.raises(UserError, match="empty part"):
+        parse_targets("0:100:3+", env, 0, 1)
     with pytest.raises(UserError, match="raw:0:3600:2"):
         parse_targets("0:3600:2", env, 0, 1)
     with pytest.raises(UserError, match="empty"):

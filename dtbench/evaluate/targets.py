@@ -3,6 +3,8 @@
 - `start:stop:count`: `count` normalized scores from start to stop, e.g. `0:120:13`;
 - `a,b,c`: normalized scores, e.g. `50,100`;
 - `raw:...`: the same forms in raw returns, e.g. `raw:3600,1800` or `raw:0:3600:7`;
+- `A+B`: the union of several specs, e.g. `0:120:7+raw:3600,1800` (a grid and the DT
+  paper's targets);
 - None: the default grid, `DEFAULT_GRID` returns from the dataset's lowest to 1.2× its
   highest episode return, plus its highest return itself and the DT paper's targets for the
   env (the report's declared score points).
@@ -53,14 +55,25 @@ def _numbers(spec: str, body: str) -> np.ndarray:
     return np.array([float(s) for s in items])
 
 
+def _parts(spec: str) -> list[tuple[bool, str]]:
+    """(raw?, body) of each `+`-joined part."""
+    parts = []
+    for part in spec.split("+"):
+        body = part.strip()
+        if not body:
+            raise UserError(f"--targets '{spec}': an empty part between '+'")
+        parts.append((body.startswith("raw:"), body[4:] if body.startswith("raw:") else body))
+    return parts
+
+
 def check_spec(spec: str | None) -> None:
     """Syntax only (no env needed): what a study checks before it runs anything."""
     if spec is None:
         return
     if not isinstance(spec, str) or not spec.strip():
         raise UserError("--targets is empty: leave it out for the default grid")
-    body = spec.strip()
-    _numbers(spec, body[4:] if body.startswith("raw:") else body)
+    for _, body in _parts(spec.strip()):
+        _numbers(spec, body)
 
 
 def parse_targets(spec: str | None, env: EnvInfo, data_min: float, data_max: float) -> np.ndarray:
@@ -72,15 +85,20 @@ def parse_targets(spec: str | None, env: EnvInfo, data_min: float, data_max: flo
         extra = [data_max, *env.dt_targets]  # the report's declared score points
         return np.unique(np.round(np.concatenate([grid, extra]), 6))
     check_spec(spec)
-    body = spec.strip()
-    raw = body.startswith("raw:")
-    values = _numbers(spec, body[4:] if raw else body)
-    returns = values if raw else env.ref_min + values / 100.0 * (env.ref_max - env.ref_min)
+    chunks = []
+    for raw, body in _parts(spec.strip()):
+        values = _numbers(spec, body)
+        chunks.append(values if raw else env.ref_min + values / 100.0 * (env.ref_max - env.ref_min))
+    returns = np.concatenate(chunks)
+    if len(chunks) > 1:  # a union: sorted, each target once
+        returns = np.unique(np.round(returns, 6))
     norm = env.normalize(returns)
     lo, hi = NORMALIZED_LIMITS
     bad = norm[(norm < lo) | (norm > hi)]
     if len(bad):
-        hint = "" if raw else f"; for raw returns write raw:{body}"
+        hint = (
+            "" if spec.strip().startswith("raw:") else f"; for raw returns write raw:{spec.strip()}"
+        )
         raise UserError(
             f"--targets '{spec}': {env.name} target {float(bad[0]):,.0f} normalized is far "
             f"outside [random, 2 × expert] ({lo:.0f} to {hi:.0f} normalized){hint}"
