@@ -188,7 +188,7 @@ def select_policies(
         "learner_wall_s": state["wall_s"],
         "policy_set": rule,
         "selection": _selection_text(rule, env, episodes, lo, hi),
-        "retrain": _retrain_command(env, state),
+        "retrain": _retrain_command(env, state, rule),
         "training_evaluations": [{"step": step, "return_mean": ret} for step, ret in sorted(evals)],
         "selected_at": utc_now(),
     }
@@ -236,7 +236,7 @@ def _selection_text(rule: str, env: EnvInfo, episodes: int, lo: float, hi: float
     )
 
 
-def _retrain_command(env: EnvInfo, state: dict) -> str:
+def _retrain_command(env: EnvInfo, state: dict, rule: str = "v1") -> str:
     seed = state["recipe"]["seed"]
     group = state.get("group")
     if group is None:  # an SB3 learner
@@ -246,7 +246,13 @@ def _retrain_command(env: EnvInfo, state: dict) -> str:
         group = first.get("group", group)
         precision = "bf16" if first.get("bf16", state.get("bf16")) else "fp32"
         train = f"dtbench behavior train {' '.join(group)} --seed {seed} --precision {precision}"
-    return f"{train} --steps {state['steps_done']} && dtbench behavior select {env.name}"
+    every = state["recipe"].get("eval_every", 10_000)
+    if every != 10_000:
+        train += f" --eval-every {every}"
+    return (
+        f"{train} --steps {state['steps_done']} && "
+        f"dtbench behavior select {env.name} --rule {rule}"
+    )
 
 
 def shipped_replay(env: EnvInfo, policy_set: str = DEFAULT_SET) -> Trajectories | None:
