@@ -30,7 +30,7 @@ def collect(
     learner: Path = typer.Option(
         None,
         help="medium-replay: read this learner directory's replay buffer "
-        "[default: the shipped datasets/policies/ENV/replay.hdf5]",
+        "[default: the shipped datasets/policies/SET/ENV/replay.hdf5]",
     ),
     retrain: bool = typer.Option(
         False,
