@@ -56,7 +56,18 @@ ENVS: dict[str, EnvInfo] = {
     )
 }
 
-LEVELS = ("random", "medium", "medium-replay", "medium-expert", "expert")
+LEVELS = (
+    "random",
+    "medium",
+    "medium-replay",
+    "medium-expert",
+    "expert",
+    # NeoRL-style (Qin et al. 2021): a deterministic policy at 25/50/75% of the best return
+    # with occasional sampled actions, small budgets counted in trajectories
+    "conservative-low",
+    "conservative-medium",
+    "conservative-high",
+)
 
 
 def get_env(name: str) -> EnvInfo:

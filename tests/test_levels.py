@@ -171,3 +171,41 @@ def test_medium_range_is_a_fraction_of_expert_and_in_the_normalized_band():
     assert lo > 6548.0 / 3
     lo, hi = medium_range(cheetah, 4000.0)  # expert too weak for both: the fraction alone
     assert (lo, hi) == pytest.approx((4000 / 3, 2000.0))
+
+
+def test_conservative_levels_count_whole_trajectories(policies, tmp_path):
+    """NeoRL-style: the level's policy with its mean action w.p. 0.8 and a sample w.p. 0.2,
+    a budget of whole episodes; a set without the policy says how to get it."""
+    with pytest.raises(UserError, match="no conservative-medium policy"):
+        build_dataset(HOPPER, "conservative-medium", None, trajectories=3, num_envs=2)
+    torch.manual_seed(5)
+    save_actor(
+        TanhGaussianActor(11, 3, (32, 32)), policies / "hopper" / "conservative-medium.safetensors"
+    )
+    card = json.loads((policies / "hopper" / "card.json").read_text())
+    card["conservative-medium"] = {"step": 40, "return_mean": 700.0, "fraction_of_expert": 0.5}
+    (policies / "hopper" / "card.json").write_text(json.dumps(card))
+    t = build_dataset(HOPPER, "conservative-medium", None, trajectories=7, seed=1, num_envs=3)
+    assert t.num_episodes == 7 and t.attrs["trajectories"] == 7
+    ends = t.terminals | t.timeouts
+    lengths = t.episode_lengths
+    assert (lengths[~t.terminals[t.episode_starts + lengths - 1]] == 1000).all()  # whole
+    assert ends.sum() == 7 and "NeoRL" in t.attrs["behavior_policy"]
+    again = build_dataset(HOPPER, "conservative-medium", None, trajectories=7, seed=1, num_envs=3)
+    np.testing.assert_array_equal(again.actions, t.actions)
+    with pytest.raises(UserError, match="not both"):
+        build_dataset(HOPPER, "medium", 100, trajectories=3)
+    with pytest.raises(UserError, match="--trajectories"):
+        build_dataset(HOPPER, "medium-replay", None, trajectories=3)
+
+
+def test_sample_prob_mixes_mean_and_sampled_actions():
+    torch.manual_seed(0)
+    actor = TanhGaussianActor(11, 3, (16, 16))
+    obs = np.random.default_rng(0).normal(size=(400, 11)).astype(np.float32)
+    det = actor.numpy_policy(np.random.default_rng(0), deterministic=True)(obs)
+    none = actor.numpy_policy(np.random.default_rng(1), sample_prob=0.0)(obs)
+    np.testing.assert_allclose(none, det, rtol=1e-6)
+    mixed = actor.numpy_policy(np.random.default_rng(1), sample_prob=0.2)(obs)
+    share = (~np.isclose(mixed, det).all(1)).mean()
+    assert 0.12 < share < 0.28  # about one row in five takes a sample

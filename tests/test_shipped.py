@@ -11,6 +11,7 @@ from dtbench.behavior.levels import build_dataset
 from dtbench.behavior.policy import load_actor
 from dtbench.behavior.sets import POLICY_SETS
 from dtbench.behavior.shipped import (
+    CONSERVATIVE,
     EXPERT_FLOOR,
     POLICY_FILES,
     d4rl_medium_range,
@@ -41,7 +42,8 @@ def test_card_files_and_bands(policy_set, name):
     card = json.loads((folder / "card.json").read_text())
     assert card["env_id"] == env.env_id and "dtbench behavior train" in card["retrain"]
     assert card["policy_set"] == policy_set
-    assert set(card["files"]) == set(POLICY_FILES)
+    extra = {f"{lv}.safetensors" for lv in CONSERVATIVE if lv in card}
+    assert set(card["files"]) == set(POLICY_FILES) | extra
     for f, digest in card["files"].items():
         assert file_sha256(folder / f) == digest
     expert, medium = card["expert"], card["medium"]
@@ -54,6 +56,10 @@ def test_card_files_and_bands(policy_set, name):
         assert expert["normalized"] >= EXPERT_FLOOR[name]
         lo, hi = d4rl_medium_range(env)
     assert lo <= medium["return_mean"] <= hi
+    for lv, f in CONSERVATIVE.items():  # NeoRL-style: the nearest snapshot to f × the expert
+        if lv in card:
+            assert card[lv]["deterministic"] and card[lv]["step"] <= expert["step"]
+            assert abs(card[lv]["fraction_of_expert"] - f) < 0.15
     for which in ("expert", "medium"):
         c = card[which]
         assert c["normalized"] == pytest.approx(float(env.normalize(c["return_mean"])))
@@ -71,7 +77,9 @@ def test_every_learned_level_collects_from_a_fresh_checkout(
     monkeypatch.setenv("DTBENCH_HOME", str(tmp_path))  # no learner directory: shipped files only
     env = get_env(name)
     card = json.loads((ROOT / policy_set / name / "card.json").read_text())
-    for level in ("medium", "expert", "medium-expert", "medium-replay"):
+    levels = ["medium", "expert", "medium-expert", "medium-replay"]
+    levels += [lv for lv in CONSERVATIVE if lv in card]
+    for level in levels:
         t = build_dataset(env, level, 1200, seed=0, num_envs=4, policy_set=policy_set)
         assert t.num_transitions == 1200 and t.level == level
         assert np.isfinite(t.observations).all()

@@ -9,6 +9,7 @@ import numpy as np
 
 from dtbench.behavior.rollouts import rollout_transitions
 from dtbench.behavior.shipped import (
+    CONSERVATIVE,
     DEFAULT_SET,
     env_dir,
     load_level_actor,
@@ -22,6 +23,9 @@ from dtbench.errors import UserError
 from dtbench.paths import behavior_dir
 from dtbench.provenance import command_line, package_versions, utc_now
 
+MIXED_LEVELS = ("medium-expert", "medium-replay")  # budgets in transitions only
+DEFAULT_TRAJECTORIES = 1000  # NeoRL's middle budget (100, 1,000, 10,000 trajectories)
+NEORL_SAMPLE_PROB = 0.2  # NeoRL: the Gaussian's mean w.p. 0.8, a sample w.p. 0.2
 # medium-replay: None = every transition seen before the medium snapshot
 DEFAULT_TRANSITIONS: dict[str, int | None] = {"medium-expert": 2_000_000, "medium-replay": None}
 DEFAULT_NUM_ENVS = 8
@@ -58,6 +62,7 @@ def build_dataset(
     progress=None,
     learner_dir: Path | None = None,
     policy_set: str = DEFAULT_SET,
+    trajectories: int | None = None,
 ) -> Trajectories:
     """Roll out the level's behaviour policy and return the dataset with its provenance.
 
@@ -65,13 +70,27 @@ def build_dataset(
     its tanh-Gaussian (as D4RL did). medium-expert: N/2 medium transitions (seed S) followed
     by N/2 expert ones (seed S+1). medium-replay: the first N transitions the learner saw
     before its medium snapshot (all of them by default), in the order it saw them.
+    conservative-*: the set's NeoRL-style policy for the level, its mean action taken with
+    probability 0.8 and a sampled one with 0.2, `trajectories` whole episodes (default
+    1,000). `trajectories` also budgets random, medium and expert data in episodes.
     """
     check_level(level)
+    if transitions is not None and trajectories is not None:
+        raise UserError("give --transitions or --trajectories, not both")
+    if trajectories is not None and (trajectories <= 0 or level in MIXED_LEVELS):
+        raise UserError(
+            f"--trajectories must be positive, for levels other than {', '.join(MIXED_LEVELS)}"
+        )
+    if level in CONSERVATIVE and transitions is None and trajectories is None:
+        trajectories = DEFAULT_TRAJECTORIES
     n = default_transitions(level) if transitions is None else transitions
     if n is not None and n <= 0:
         raise UserError(f"--transitions must be positive, got {n}")
     desc = f"{env.name} {level}"
     attrs: dict = {"seed": seed, "num_envs": num_envs}
+    if trajectories is not None:
+        attrs["trajectories"] = trajectories
+    roll = {"episodes": trajectories}
     if level != "random":  # which policies made it: set, card, and each policy's return
         card = read_card(env, policy_set)
         custom = os.environ.get("DTBENCH_POLICIES")
@@ -83,15 +102,31 @@ def build_dataset(
         )
     if level == "random":
         policy = uniform_random_policy(env.act_dim, seed)
-        arrays = rollout_transitions(env, policy, n, seed, num_envs, progress, desc)
+        arrays = rollout_transitions(env, policy, n, seed, num_envs, progress, desc, **roll)
         attrs["behavior_policy"] = "uniform-random"
     elif level in ("medium", "expert"):
         actor, info = load_level_actor(env, level, policy_set)
         policy = actor.numpy_policy(np.random.default_rng(seed))
-        arrays = rollout_transitions(env, policy, n, seed, num_envs, progress, desc)
+        arrays = rollout_transitions(env, policy, n, seed, num_envs, progress, desc, **roll)
         attrs.update(
             behavior_policy=f"sac-{level} (learner step {info['step']})",
             behavior_policy_return=info["return_mean"],
+        )
+    elif level in CONSERVATIVE:
+        if level not in card:
+            raise UserError(
+                f"policy set '{policy_set}' has no {level} policy for {env.name}: select it "
+                f"with `dtbench behavior select {env.name} --conservative`"
+            )
+        actor, info = load_level_actor(env, level, policy_set)
+        rng = np.random.default_rng(seed)
+        policy = actor.numpy_policy(rng, sample_prob=NEORL_SAMPLE_PROB)
+        arrays = rollout_transitions(env, policy, n, seed, num_envs, progress, desc, **roll)
+        attrs.update(
+            behavior_policy=f"sac snapshot at step {info['step']}, mean action w.p. "
+            f"{1 - NEORL_SAMPLE_PROB:g}, sampled w.p. {NEORL_SAMPLE_PROB:g} (NeoRL)",
+            behavior_policy_return=info["return_mean"],
+            behavior_policy_fraction_of_expert=info["fraction_of_expert"],
         )
     elif level == "medium-expert":
         parts = []

@@ -34,9 +34,16 @@ class TanhGaussianActor(nn.Module):
         h = self.latent_pi(obs)
         return self.mu(h), self.log_std(h).clamp(LOG_STD_MIN, LOG_STD_MAX)
 
-    def numpy_policy(self, rng: np.random.Generator, deterministic: bool = False):
+    def numpy_policy(
+        self,
+        rng: np.random.Generator,
+        deterministic: bool = False,
+        sample_prob: float | None = None,
+    ):
         """obs (E, obs_dim) -> actions: tanh(mu + std · ε) with ε ~ N(0, 1) drawn from `rng`
-        (D4RL rolled out sampled actions), or tanh(mu) when deterministic.
+        (D4RL rolled out sampled actions), or tanh(mu) when deterministic. With
+        `sample_prob` p, each row takes the sampled action with probability p and the mean
+        action otherwise (NeoRL's conservative data: p = 0.2).
 
         The MLP runs in numpy on a copy of the weights: for a handful of observations a
         torch call costs more in dispatch (and thread wake-ups) than the arithmetic.
@@ -60,7 +67,10 @@ class TanhGaussianActor(nn.Module):
             if deterministic:
                 return np.tanh(mu)
             std = np.exp(np.clip(h @ w_ls + b_ls, LOG_STD_MIN, LOG_STD_MAX))
-            return np.tanh(mu + std * rng.standard_normal(mu.shape).astype(np.float32))
+            noise = std * rng.standard_normal(mu.shape).astype(np.float32)
+            if sample_prob is not None:
+                noise *= (rng.random(len(mu)) < sample_prob)[:, None]
+            return np.tanh(mu + noise)
 
         return act
 

@@ -20,8 +20,11 @@ def rollout_transitions(
     num_envs: int = 8,
     progress=None,
     description: str = "collect",
+    episodes: int | None = None,
 ) -> dict[str, np.ndarray]:
     """Roll `policy` out until `transitions` steps of finished episodes exist; return flat arrays.
+    With `episodes`, until that many episodes have finished, all kept whole (NeoRL's budgets
+    count trajectories); `transitions` is then ignored.
 
     Sub-env i is reset with seed `seed + i`. Episodes are ordered by the step at which they
     finished (ties by sub-env index), so the result depends only on the seed, the policy and
@@ -29,18 +32,23 @@ def rollout_transitions(
     The vector env autoresets in SAME_STEP mode: the true final observation comes from
     `info["final_obs"]` and the reset step is never recorded as a transition.
     """
-    if transitions <= 0:
+    if episodes is not None:
+        if episodes <= 0:
+            raise ValueError("episodes must be positive")
+        transitions = np.iinfo(np.int64).max
+    elif transitions <= 0:
         raise ValueError("transitions must be positive")
     venv = make_vector_env(env, num_envs, autoreset="same")
     steps: list[tuple[np.ndarray, ...]] = []
     finished: list[tuple[int, int, int]] = []  # (env index, start step, end step) inclusive
     ep_start = np.zeros(num_envs, dtype=np.int64)
     done_steps = 0
-    task = progress.add_task(description, total=transitions) if progress else None
+    total = episodes if episodes is not None else transitions
+    task = progress.add_task(description, total=total) if progress else None
     try:
         obs, _ = venv.reset(seed=seed)
         t = 0
-        while done_steps < transitions:
+        while (len(finished) < episodes) if episodes is not None else done_steps < transitions:
             act = np.asarray(policy(obs.astype(np.float32)), dtype=np.float32)
             nobs, rew, term, trunc, info = venv.step(act)
             real_next = nobs.copy()
@@ -52,11 +60,15 @@ def rollout_transitions(
             # a step that is both terminated and truncated is a terminal
             steps.append((obs, act, rew, term, trunc & ~term, real_next))
             if task is not None:
-                progress.update(task, completed=min(done_steps, transitions))
+                got = len(finished) if episodes is not None else done_steps
+                progress.update(task, completed=min(got, total))
             obs = nobs
             t += 1
     finally:
         venv.close()
+    if episodes is not None:  # the first `episodes` to finish, whole
+        first = sorted(finished, key=lambda e: (e[2], e[0]))[:episodes]
+        transitions = sum(end - start + 1 for _, start, end in first)
     return _assemble(steps, finished, transitions)
 
 

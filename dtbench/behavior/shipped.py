@@ -38,6 +38,9 @@ EXPERT_FLOOR = {"hopper": 96.0, "halfcheetah": 80.0, "walker2d": 96.0}
 REEVAL_EPISODES = 20
 CANDIDATES = 5
 POLICY_FILES = ("expert.safetensors", "medium.safetensors", "replay.hdf5")
+# NeoRL's levels: the snapshot whose deterministic return is closest to this fraction of the
+# expert's deterministic return
+CONSERVATIVE = {"conservative-low": 0.25, "conservative-medium": 0.50, "conservative-high": 0.75}
 
 
 def env_dir(env: EnvInfo, policy_set: str) -> Path:
@@ -104,6 +107,7 @@ def select_policies(
     out: Path | None = None,
     episodes: int = REEVAL_EPISODES,
     rule: str = "v1",
+    conservative: bool = False,
 ) -> dict[str, Any]:
     """Choose expert and medium from a learner's snapshots and write them with their card.
 
@@ -216,9 +220,50 @@ def select_policies(
     # next_observations are the next rows' observations but at episode ends: keep those only
     save(t, out / "replay.hdf5", compress=True, compact=True)
     card["replay"] = {"file": "replay.hdf5", "transitions": medium_step}
-    card["files"] = {name: file_sha256(out / name) for name in POLICY_FILES}
+    if conservative:
+        card.update(_conservative(env, evals, expert_step, snap, episodes, out))
+    files = [*POLICY_FILES, *(f"{lv}.safetensors" for lv in CONSERVATIVE if lv in card)]
+    card["files"] = {name: file_sha256(out / name) for name in files}
     write_json(out / "card.json", card)
     return card
+
+
+def _conservative(env, evals, expert_step, snap, episodes, out) -> dict[str, Any]:
+    """NeoRL-style levels: for each fraction f of the expert's deterministic return, the
+    snapshot (up to the expert's) whose deterministic return over `episodes` fresh episodes
+    is closest to f × it. Candidates are preselected by their training evaluation."""
+    from dtbench.behavior.recipe import evaluate_actor
+
+    def det(step: int) -> tuple[float, float]:
+        return evaluate_actor(
+            load_actor(snap(step)), env, episodes, seed=30_000 + step, deterministic=True
+        )
+
+    best, _ = det(expert_step)
+    cache: dict[int, tuple[float, float]] = {}
+    picked: dict[str, Any] = {}
+    for level, f in CONSERVATIVE.items():
+        want = f * best
+        steps = [s for s, r in evals if s <= expert_step and 0.4 * want <= r <= 1.8 * want]
+        if not steps:
+            raise UserError(f"no snapshot near {f:.0%} of the expert's return ({want:.0f})")
+        for s in steps:
+            cache.setdefault(s, det(s))
+        step = min(steps, key=lambda s: abs(cache[s][0] - want))
+        mean, std = cache[step]
+        save_actor(load_actor(snap(step)), out / f"{level}.safetensors")
+        picked[level] = {
+            "step": step,
+            "return_mean": mean,
+            "return_std": std,
+            "episodes": episodes,
+            "deterministic": True,
+            "normalized": float(env.normalize(mean)),
+            "fraction_of_expert": float(mean / best),
+            "target_fraction": f,
+        }
+    picked["expert_deterministic_return"] = best
+    return picked
 
 
 def _selection_text(rule: str, env: EnvInfo, episodes: int, lo: float, hi: float) -> str:

@@ -96,6 +96,11 @@ def behavior_select(
         "or v1 (medium at 1/3–1/2 of the expert)",
     ),
     episodes: int = typer.Option(20, help="fresh episodes to measure each candidate"),
+    conservative: bool = typer.Option(
+        True,
+        help="also pick the NeoRL-style conservative-low/medium/high policies (deterministic "
+        "returns at 25/50/75% of the expert's)",
+    ),
 ) -> None:
     """Pick the expert and medium snapshots of a learner and write them with their card."""
     from dtbench.behavior.levels import default_learner_dir
@@ -103,8 +108,18 @@ def behavior_select(
     from dtbench.envs import get_env
 
     info = get_env(env)
-    card = select_policies(info, work or default_learner_dir(info), out_dir, episodes, rule)
-    for name in ("expert", "medium"):
+    card = select_policies(
+        info, work or default_learner_dir(info), out_dir, episodes, rule, conservative
+    )
+    for name in (
+        "expert",
+        "medium",
+        "conservative-low",
+        "conservative-medium",
+        "conservative-high",
+    ):
+        if name not in card:
+            continue
         c = card[name]
         err.print(
             f"{name}: step {c['step']}, return {c['return_mean']:.0f} ± "

@@ -15,12 +15,21 @@ from dtbench.errors import UserError
 @app.command()
 def collect(
     env: str = typer.Argument(..., help="hopper, halfcheetah, walker2d (or a Gymnasium id)"),
-    level: str = typer.Argument(..., help="random, medium, medium-replay, medium-expert, expert"),
+    level: str = typer.Argument(
+        ...,
+        help="random, medium, medium-replay, medium-expert, expert, or NeoRL-style "
+        "conservative-low, conservative-medium, conservative-high",
+    ),
     transitions: int = typer.Option(
         None,
         "--transitions",
         "-n",
         help="transitions to keep [default: 1M; medium-expert 2M; medium-replay all]",
+    ),
+    trajectories: int = typer.Option(
+        None,
+        help="budget in whole episodes instead (NeoRL's 100, 1,000, 10,000) [default for "
+        "the conservative levels: 1,000]",
     ),
     seed: int = typer.Option(0, help="seed of resets and actions; the same seed, the same data"),
     out_path: Path = typer.Option(
@@ -46,7 +55,7 @@ def collect(
     force: bool = typer.Option(False, "--force", help="replace an existing output file"),
 ) -> None:
     """Build a D4RL-style dataset by rolling out a behaviour policy."""
-    from dtbench.behavior.levels import build_dataset, default_transitions
+    from dtbench.behavior.levels import build_dataset
     from dtbench.behavior.sets import check_set
     from dtbench.data.format import save
     from dtbench.envs import check_level, get_env
@@ -57,9 +66,8 @@ def collect(
     check_level(level)
     check_seed(seed)
     check_set(policies)
-    n = default_transitions(level) if transitions is None else transitions
-    if n is not None and n <= 0:
-        raise UserError(f"--transitions must be positive, got {n}")
+    if transitions is not None and transitions <= 0:
+        raise UserError(f"--transitions must be positive, got {transitions}")
     if num_envs <= 0:
         raise UserError(f"--num-envs must be positive, got {num_envs}")
     path = out_path or default_dataset_path(info.name, level)
@@ -70,12 +78,13 @@ def collect(
         t = build_dataset(
             info,
             level,
-            n,
+            transitions,
             seed=seed,
             num_envs=num_envs,
             progress=progress,
             learner_dir=learner,
             policy_set=policies,
+            trajectories=trajectories,
         )
     save(t, path)
     err.print(
