@@ -59,6 +59,8 @@ def _fmt(v, nd=1) -> str:
         return "yes" if v else "no"
     if isinstance(v, float | np.floating):
         return f"{v:,.{nd}f}"
+    if isinstance(v, int | np.integer):
+        return f"{v:,}"
     if isinstance(v, str) and v.lower() == "nan":
         return "–"
     return str(v)
