@@ -252,3 +252,36 @@ def test_rvs_conditions_on_the_average_return_to_go_and_has_no_history():
     mask = torch.ones(2, 4, dtype=torch.bool)
     loss = m.loss(Batch(s, m._mean(s, r, ts).detach(), r, ts, mask))
     assert float(loss) == pytest.approx(3 * 0.5 * np.log(2 * np.pi), rel=1e-5)
+
+
+def test_edt_candidates_mask_and_elastic_choice(monkeypatch):
+    from dtbench.models.edt import candidate_lengths
+
+    assert candidate_lengths(20) == [20, 10, 5, 3, 2]
+    assert candidate_lengths(1) == [1] and candidate_lengths(2) == [2]
+    cfg = ModelConfig(
+        model="edt", obs_dim=11, act_dim=3, context=6, n_layer=2, d_model=32, dropout=0.0
+    )
+    torch.manual_seed(0)
+    m = build_model(cfg).eval()
+    s, a = torch.randn(2, 6, 11), torch.randn(2, 6, 3)
+    r, t = torch.rand(2, 6, 1), torch.arange(6).repeat(2, 1)
+    with torch.no_grad():
+        v, act = m.values(s, a, r, t), m(s, a, r, t)
+        r2 = r.clone()
+        r2[:, 1:] += 3.0  # later return tokens: hidden from every state token
+        torch.testing.assert_close(m.values(s, a, r2, t), v)
+        assert not torch.allclose(m(s, a, r2, t)[:, 1:], act[:, 1:])  # R̂_t reaches a_t
+        torch.testing.assert_close(m.predict_last(s, a, r, t), act[:, -1])
+    calls = []
+
+    def fake_last(states, actions, rtg, timesteps):  # the value prefers 3 steps of history
+        n = states.shape[1]
+        calls.append(n)
+        value = torch.tensor([-abs(n - 3.0), -abs(n - 6.0)])
+        return torch.full((2, 3), float(n)), value
+
+    monkeypatch.setattr(m, "_last", fake_last)
+    out, lengths = m.elastic_last(s, a, r, t)
+    assert calls == [6, 3, 2] and lengths.tolist() == [3, 6]
+    assert out[:, 0].tolist() == [3.0, 6.0]

@@ -412,7 +412,7 @@ def test_aggregates_across_datasets_with_rliable(tmp_path):
             synthetic_sweep(
                 tmp_path / "in" / f"{level}-bc-{s}", "bc", s, lambda t: 900.0, level=level
             )
-    r = build([tmp_path / "in"], n_boot=20)
+    r = build([tmp_path / "in"], n_boot=20, agg_reps=500)
     agg = r.aggregates.set_index(["model", "metric"])
     assert (agg["tasks"] == 3).all() and (agg["runs_per_task"] == 3).all()
     dt_iqm = agg.loc[("dt K=20", "IQM")]

@@ -166,3 +166,16 @@ def test_kept_checkpoints_are_swept_as_cells_of_their_own(cli, hopper_random, tm
     assert r.code == 0, r.err
     labels = pd.read_csv(tmp_path / "rep" / "tables" / "scores.csv").label.tolist()
     assert sorted(labels) == ["dt K=5", "dt K=5 (weights=step 4)", "dt K=5 (weights=step 8)"]
+
+
+def test_an_edt_sweep_records_the_history_lengths_it_chose(hopper_random, tmp_path):
+    from dtbench.train.config import resolve_config
+    from dtbench.train.trainer import start_run
+
+    cfg = resolve_config("smoke", "edt", 11, 3, {"steps": 4, "bf16": "off"})
+    tr, _ = start_run(hopper_random, cfg, tmp_path / "run")
+    tr.finish(tr.train())
+    s = run_sweep(tmp_path / "run", "0:120:2", episodes=2, bf16="off", max_steps=12)
+    h = s.episodes["history_mean"]
+    assert ((h >= 1) & (h <= cfg.model.context)).all()
+    assert s.protocol["history"].startswith("elastic")

@@ -40,7 +40,7 @@ def train_to_end(dataset, cfg, run, **kw):
     return tr
 
 
-@pytest.mark.parametrize("model", ["dt", "ddt", "bc", "rvs"])
+@pytest.mark.parametrize("model", ["dt", "ddt", "bc", "rvs", "edt"])
 def test_interrupted_and_resumed_run_ends_with_identical_weights(tmp_path, hopper_random, model):
     cfg = tiny_config(model)
     train_to_end(hopper_random, cfg, tmp_path / "a")

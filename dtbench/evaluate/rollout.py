@@ -34,6 +34,7 @@ class EpisodeResults:
     returns: np.ndarray  # (S,) achieved undiscounted return
     lengths: np.ndarray  # (S,) episode length in steps
     terminated: np.ndarray  # (S,) bool: ended by the env (fell), not the time limit
+    history_mean: np.ndarray | None = None  # (S,) elastic models: mean history length chosen
 
 
 def check_env(policy: TrainedPolicy) -> EnvInfo:
@@ -65,16 +66,24 @@ class _Forward:
         self.dtype = torch.bfloat16 if bf16 else torch.float32
         self.model = (copy.deepcopy(model) if bf16 else model).to(device, self.dtype)
         self.device = device
+        # a model that picks its own history length at each step (EDT): `elastic_last`
+        self.elastic = callable(getattr(model, "elastic_last", None))
+        self.lengths: np.ndarray | None = None
 
     @torch.inference_mode()
     def __call__(self, states, actions, rtg, timesteps) -> np.ndarray:
         d, dt = self.device, self.dtype
-        out = self.model.predict_last(
+        args = (
             torch.as_tensor(states, device=d, dtype=dt),
             torch.as_tensor(actions, device=d, dtype=dt),
             torch.as_tensor(rtg, device=d, dtype=dt),
             torch.as_tensor(timesteps, device=d),
         )
+        if self.elastic:
+            out, lengths = self.model.elastic_last(*args)
+            self.lengths = lengths.cpu().numpy()
+        else:
+            out = self.model.predict_last(*args)
         return out.float().cpu().numpy()
 
 
@@ -111,6 +120,7 @@ def run_slots(
     returns = np.zeros(n_slots)
     lengths = np.zeros(n_slots, np.int64)
     terminated = np.zeros(n_slots, bool)
+    history = np.zeros(n_slots)  # elastic models: the history lengths chosen, summed
     live = np.arange(n_slots)
     for i, env in enumerate(envs):
         obs, _ = env.reset(seed=int(seeds[i]))
@@ -131,6 +141,8 @@ def run_slots(
                     f"(target {targets[bad]:.1f}, seed {seeds[bad]})"
                 )
             actions[live, t] = act
+            if forward.elastic:
+                history[live] += forward.lengths
             done = np.zeros(len(live), bool)
             for j, i in enumerate(live):
                 obs, r, term, trunc, _ = envs[i].step(act[j])
@@ -151,7 +163,8 @@ def run_slots(
     finally:
         for env in envs:
             env.close()
-    return EpisodeResults(targets, seeds, returns, lengths, terminated)
+    chosen = history / np.maximum(lengths, 1) if forward.elastic else None
+    return EpisodeResults(targets, seeds, returns, lengths, terminated, chosen)
 
 
 def run_serial(

@@ -80,6 +80,8 @@ def run_sweep(
             "terminated": res.terminated,
         }
     )
+    if res.history_mean is not None:  # EDT: the history length it chose, per episode
+        eps["history_mean"] = res.history_mean
     cfg = policy.config
     protocol = {
         "run": str(Path(run).resolve()),
@@ -107,6 +109,12 @@ def run_sweep(
         "precision": "bf16 weights" if half else "fp32",
         "device": str(dev),
         "engine": "batched (one forward per env step for all live slots)",
+        "history": (
+            "elastic: the length with the highest estimated return at each step "
+            "(episodes.csv history_mean)"
+            if res.history_mean is not None
+            else f"the last min(t+1, K={cfg.model.context}) steps"
+        ),
         "ci": "95% percentile bootstrap of the mean over episodes, 10,000 resamples, seed 0",
         "wall_s": wall,
         "env_steps": int(res.lengths.sum()),

@@ -53,17 +53,32 @@ class CausalSelfAttention(nn.Module):
         self.attn_p = cfg.dropout
         self.resid_drop = Dropout(cfg.dropout, cfg.fast_dropout)
 
-    def forward(self, x: torch.Tensor, last_only: bool = False) -> torch.Tensor:
-        """Causal self-attention; `last_only` returns the last position alone, (B, 1, d)."""
+    def forward(
+        self, x: torch.Tensor, last_only: bool = False, mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Causal self-attention; `last_only` returns the last position alone, (B, 1, d) (an
+        int m: the last m positions). `mask` (T, T) bool, True where a query may attend,
+        replaces the causal mask (a model that hides some keys, as EDT hides later return
+        tokens; it must stay causal)."""
         b, t, d = x.shape
         q, k, v = self.qkv(x).view(b, t, 3, self.n_head, d // self.n_head).permute(2, 0, 3, 1, 4)
-        if last_only:  # the last query may attend to every key: no mask needed
-            q, t = q[:, :, -1:], 1
+        m = int(last_only)
+        if m:  # the last queries only
+            q = q[:, :, -m:]
+            if mask is None and m > 1:
+                mask = torch.ones(t, t, dtype=torch.bool, device=x.device).tril()
+            mask = None if mask is None else mask[-m:]
         # No padding mask is needed: sequences are right-padded, so under the causal mask no
         # valid position ever attends to a padded one (docs/models.md, "Padding").
         y = F.scaled_dot_product_attention(
-            q, k, v, is_causal=not last_only, dropout_p=self.attn_p if self.training else 0.0
+            q,
+            k,
+            v,
+            attn_mask=mask,
+            is_causal=mask is None and not last_only,
+            dropout_p=self.attn_p if self.training else 0.0,
         )
+        t = q.shape[2]
         return self.resid_drop(self.proj(y.transpose(1, 2).reshape(b, t, d)))
 
 
@@ -117,10 +132,12 @@ class Block(nn.Module):
             self.gate1 = GRUGate(cfg.d_model, cfg.gate_bias)
             self.gate2 = GRUGate(cfg.d_model, cfg.gate_bias)
 
-    def forward(self, x: torch.Tensor, last_only: bool = False) -> torch.Tensor:
-        a = self.attn(self.ln1(x), last_only)
+    def forward(
+        self, x: torch.Tensor, last_only: bool = False, mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        a = self.attn(self.ln1(x), last_only, mask)
         if last_only:
-            x = x[:, -1:]
+            x = x[:, -int(last_only) :]
         if self.gated:
             x = self.gate1(x, a)
             return self.gate2(x, self.mlp(self.ln2(x)))
@@ -167,12 +184,15 @@ class Backbone(nn.Module):
         self.blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.n_layer))
         self.ln_f = nn.LayerNorm(cfg.d_model) if final_ln else nn.Identity()
 
-    def forward(self, tokens: torch.Tensor, last_only: bool = False) -> torch.Tensor:
+    def forward(
+        self, tokens: torch.Tensor, last_only: bool = False, mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Hidden states of every token, or (`last_only`) of the last token, (B, 1, d): the
-        final block then computes that one query, which is all evaluation needs."""
+        final block then computes that one query, which is all evaluation needs. `mask`:
+        see CausalSelfAttention."""
         x = self.drop(self.embed_ln(tokens))
         for i, block in enumerate(self.blocks):
-            x = block(x, last_only and i == len(self.blocks) - 1)
+            x = block(x, last_only if i == len(self.blocks) - 1 else False, mask)
         return self.ln_f(x)
 
 

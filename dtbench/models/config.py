@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-MODEL_NAMES = ("dt", "ddt", "bc", "rvs")  # the built-ins; plugins: dtbench/models/registry.py
+MODEL_NAMES = ("dt", "ddt", "bc", "rvs", "edt")  # built-ins; plugins: models/registry.py
 
 
 def known_model(name: str) -> bool:

@@ -19,6 +19,7 @@ BUILTIN = {
     "ddt": "dtbench.models.ddt:StateActionTransformer",
     "bc": "dtbench.models.ddt:StateActionTransformer",
     "rvs": "dtbench.models.rvs:RvS",
+    "edt": "dtbench.models.edt:ElasticDT",
 }
 GROUP = "dtbench.models"
 _REF = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")

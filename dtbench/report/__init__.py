@@ -116,8 +116,13 @@ def _protocol(curves: list[Curve], score_at: str | None, agg_notes: list[str]) -
     ]
 
 
-def build(paths: list[Path], n_boot: int = 300, score_at: str | None = None) -> Report:
-    from dtbench.analysis.aggregate import aggregate_table, improvement_table
+def build(
+    paths: list[Path], n_boot: int = 300, score_at: str | None = None, agg_reps: int | None = None
+) -> Report:
+    """The report of `paths`; `agg_reps`: rliable's resamples (default its module's REPS)."""
+    from dtbench.analysis.aggregate import REPS, aggregate_table, improvement_table
+
+    reps = agg_reps or REPS
 
     inputs = collect_inputs(paths)
     curves = build_curves(inputs)
@@ -134,8 +139,8 @@ def build(paths: list[Path], n_boot: int = 300, score_at: str | None = None) -> 
         twins_table(curves),
         cost,
         comparison_table(curves, cost, score_at),
-        aggregate_table(agg_scores) if many else pd.DataFrame(),
-        improvement_table(agg_scores) if many else pd.DataFrame(),
+        aggregate_table(agg_scores, reps) if many else pd.DataFrame(),
+        improvement_table(agg_scores, reps) if many else pd.DataFrame(),
         agg_scores if many else {},
         inputs.skipped,
         _protocol(curves, score_at, notes if many else [*notes, "one dataset: no aggregates"]),
