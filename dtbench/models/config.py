@@ -96,7 +96,7 @@ class ModelConfig:
 
     @property
     def tokens_per_step(self) -> int:
-        return 3 if self.model == "dt" else 2
+        return 3 if self.model in ("dt", "edt") else 2
 
     @property
     def seq_len(self) -> int:
