@@ -7,6 +7,8 @@ import textwrap
 import pandas as pd
 import pytest
 
+from dtbench.models.config import MODEL_NAMES
+
 PLUGIN = textwrap.dedent(
     """
     import torch
@@ -134,9 +136,10 @@ def test_check_model_names_the_failed_check(cli, plugin, name, words):
 def test_models_lists_the_builtins_and_entry_points(cli):
     r = cli("models", "--json")
     rows = json.loads(r.out)
-    assert [x["name"] for x in rows[:4]] == ["dt", "ddt", "bc", "rvs"]
-    assert all(x["source"] == "built-in" for x in rows[:4])
-    assert all(x["source"] == "entry point" for x in rows[4:])
+    n = len(MODEL_NAMES)
+    assert [x["name"] for x in rows[:n]] == ["dt", "ddt", "bc", "rvs", "edt"]
+    assert all(x["source"] == "built-in" for x in rows[:n])
+    assert all(x["source"] == "entry point" for x in rows[n:])
 
 
 def test_an_unknown_model_in_train_and_study_is_one_line(cli, hopper_random, tmp_path):
