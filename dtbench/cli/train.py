@@ -72,7 +72,8 @@ def train(
     resume: Path = typer.Option(None, help="continue the run in this directory"),
     force: bool = typer.Option(False, "--force", help="replace an existing run directory"),
 ) -> None:
-    """Train DT, DDT or BC on a dataset; the run directory holds all it needs to resume."""
+    """Train a model (DT, DDT, BC, RvS, EDT or your own); the run directory holds all it needs
+    to resume."""
     from dtbench.train.trainer import resume_run, start_run
 
     check_seed(seed)
