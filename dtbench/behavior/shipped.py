@@ -197,16 +197,9 @@ def select_policies(
         "selected_at": utc_now(),
     }
     for name, step in (("expert", expert_step), ("medium", medium_step)):
-        mean, std = measured[step]
-        save_actor(load_actor(snap(step)), out / f"{name}.safetensors")
-        card[name] = {
-            "step": step,
-            "return_mean": mean,
-            "return_std": std,
-            "episodes": episodes,
-            "normalized": float(env.normalize(mean)),
-            "fraction_of_expert": float(mean / expert_ret),
-        }
+        card[name] = _ship(
+            env, snap(step), out / f"{name}.safetensors", step, measured[step], episodes, expert_ret
+        )
     replay = replay_transitions(work, medium_step)
     if not (replay["terminals"][-1] or replay["timeouts"][-1]):
         replay["timeouts"][-1] = True  # the episode running at the medium step is cut there
@@ -226,6 +219,25 @@ def select_policies(
     card["files"] = {name: file_sha256(out / name) for name in files}
     write_json(out / "card.json", card)
     return card
+
+
+def _ship(
+    env, snapshot: Path, dest: Path, step: int, measured, episodes: int, ref: float, **extra
+) -> dict[str, Any]:
+    """Copy a snapshot's actor to `dest`; its card entry: step, return over the fresh
+    episodes, normalized score and fraction of the reference (the expert's) return."""
+    mean, std = measured
+    save_actor(load_actor(snapshot), dest)
+    return {
+        "step": step,
+        "return_mean": mean,
+        "return_std": std,
+        "episodes": episodes,
+        **({"deterministic": extra.pop("deterministic")} if "deterministic" in extra else {}),
+        "normalized": float(env.normalize(mean)),
+        "fraction_of_expert": float(mean / ref),
+        **extra,
+    }
 
 
 def _conservative(env, evals, expert_step, snap, episodes, out) -> dict[str, Any]:
@@ -250,18 +262,17 @@ def _conservative(env, evals, expert_step, snap, episodes, out) -> dict[str, Any
         for s in steps:
             cache.setdefault(s, det(s))
         step = min(steps, key=lambda s: abs(cache[s][0] - want))
-        mean, std = cache[step]
-        save_actor(load_actor(snap(step)), out / f"{level}.safetensors")
-        picked[level] = {
-            "step": step,
-            "return_mean": mean,
-            "return_std": std,
-            "episodes": episodes,
-            "deterministic": True,
-            "normalized": float(env.normalize(mean)),
-            "fraction_of_expert": float(mean / best),
-            "target_fraction": f,
-        }
+        picked[level] = _ship(
+            env,
+            snap(step),
+            out / f"{level}.safetensors",
+            step,
+            cache[step],
+            episodes,
+            best,
+            deterministic=True,
+            target_fraction=f,
+        )
     picked["expert_deterministic_return"] = best
     return picked
 
@@ -295,8 +306,7 @@ def _retrain_command(env: EnvInfo, state: dict, rule: str = "v1") -> str:
     if every != 10_000:
         train += f" --eval-every {every}"
     return (
-        f"{train} --steps {state['steps_done']} && "
-        f"dtbench behavior select {env.name} --rule {rule}"
+        f"{train} --steps {state['steps_done']} && dtbench behavior select {env.name} --rule {rule}"
     )
 
 
