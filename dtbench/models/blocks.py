@@ -145,6 +145,13 @@ class Block(nn.Module):
         return x + self.mlp(self.ln2(x))
 
 
+def interleave(*per_step: torch.Tensor) -> torch.Tensor:
+    """Token streams of shape (B, K, d) → one sequence (B, n·K, d) in step order: the
+    first stream's token of step 1, the second's, …, then step 2."""
+    b, k, d = per_step[0].shape
+    return torch.stack(per_step, dim=2).reshape(b, len(per_step) * k, d)
+
+
 def sinusoidal_table(n: int, d: int) -> torch.Tensor:
     pos = torch.arange(n, dtype=torch.float32)[:, None]
     freq = torch.exp(torch.arange(0, d, 2, dtype=torch.float32) * (-math.log(10000.0) / d))

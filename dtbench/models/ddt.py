@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dtbench.models.blocks import Backbone, TimestepEmbedding, initialize, mlp_head
+from dtbench.models.blocks import Backbone, TimestepEmbedding, initialize, interleave, mlp_head
 from dtbench.models.config import ModelConfig
 
 
@@ -64,11 +64,8 @@ class StateActionTransformer(nn.Module):
             self.register_buffer("rtg_bounds", torch.tensor([-torch.inf, torch.inf]))
 
     def _tokens(self, states, actions, timesteps) -> torch.Tensor:
-        b, k, _ = states.shape
-        time = self.timestep(timesteps)
-        return torch.stack(
-            (self.embed_state(states) + time, self.embed_action(actions) + time), dim=2
-        ).reshape(b, 2 * k, -1)  # s_1, a_1, s_2, ...
+        time = self.timestep(timesteps)  # s_1, a_1, s_2, ...
+        return interleave(self.embed_state(states) + time, self.embed_action(actions) + time)
 
     def _head(self, h: torch.Tensor, rtg: torch.Tensor) -> torch.Tensor:
         if self.uses_rtg and self.cfg.rtg_clip == "data":

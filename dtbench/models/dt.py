@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from dtbench.models.blocks import Backbone, TimestepEmbedding, initialize
+from dtbench.models.blocks import Backbone, TimestepEmbedding, initialize, interleave
 from dtbench.models.config import ModelConfig
 
 
@@ -32,16 +32,12 @@ class DecisionTransformer(nn.Module):
         self.timestep.init_table()
 
     def _tokens(self, states, actions, rtg, timesteps) -> torch.Tensor:
-        b, k, _ = states.shape
         time = self.timestep(timesteps)
-        return torch.stack(
-            (
-                self.embed_rtg(rtg) + time,
-                self.embed_state(states) + time,
-                self.embed_action(actions) + time,
-            ),
-            dim=2,
-        ).reshape(b, 3 * k, -1)  # R̂_1, s_1, a_1, R̂_2, ...
+        return interleave(  # R̂_1, s_1, a_1, R̂_2, ...
+            self.embed_rtg(rtg) + time,
+            self.embed_state(states) + time,
+            self.embed_action(actions) + time,
+        )
 
     def forward(
         self,

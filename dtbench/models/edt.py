@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dtbench.models.blocks import Backbone, TimestepEmbedding, initialize
+from dtbench.models.blocks import Backbone, TimestepEmbedding, initialize, interleave
 from dtbench.models.config import ModelConfig
 
 TAU = 0.99  # the expectile: close to the maximum of the returns seen from a history
@@ -58,16 +58,12 @@ class ElasticDT(nn.Module):
         self.register_buffer("mask", mask, persistent=False)
 
     def _tokens(self, states, actions, rtg, timesteps) -> torch.Tensor:
-        b, k, _ = states.shape
         time = self.timestep(timesteps)
-        return torch.stack(
-            (
-                self.embed_state(states) + time,
-                self.embed_rtg(rtg) + time,
-                self.embed_action(actions) + time,
-            ),
-            dim=2,
-        ).reshape(b, 3 * k, -1)  # s_1, R̂_1, a_1, s_2, ...
+        return interleave(  # s_1, R̂_1, a_1, s_2, ...
+            self.embed_state(states) + time,
+            self.embed_rtg(rtg) + time,
+            self.embed_action(actions) + time,
+        )
 
     def _hidden(self, states, actions, rtg, timesteps) -> torch.Tensor:
         b, k, _ = states.shape
