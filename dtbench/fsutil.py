@@ -102,6 +102,17 @@ def save_npz(path: Path, **arrays) -> Path:
     return write_with(path, lambda p: np.savez(p, **arrays))
 
 
+def file_sha256(path: Path) -> str:
+    """The sha256 of a file's bytes, hex (read in 1 MiB chunks)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
 def read_json(path: Path) -> Any:
     """A JSON file dtbench wrote; a damaged one is a one-line UserError naming it."""
     try:

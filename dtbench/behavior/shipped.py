@@ -13,7 +13,6 @@ the sha256 of each of those files; a file that does not match its card is refuse
 from __future__ import annotations
 
 import csv
-import hashlib
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +23,7 @@ from dtbench.behavior.sets import DEFAULT_SET, POLICY_SETS, check_set
 from dtbench.data.format import Trajectories, load, save
 from dtbench.envs import EnvInfo
 from dtbench.errors import UserError
-from dtbench.fsutil import read_json, write_json
+from dtbench.fsutil import file_sha256, read_json, write_json
 from dtbench.paths import policy_set_dir
 from dtbench.provenance import utc_now
 
@@ -45,14 +44,6 @@ CONSERVATIVE = {"conservative-low": 0.25, "conservative-medium": 0.50, "conserva
 
 def env_dir(env: EnvInfo, policy_set: str) -> Path:
     return policy_set_dir(check_set(policy_set)) / env.name
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def read_card(env: EnvInfo, policy_set: str = DEFAULT_SET) -> dict[str, Any]:

@@ -14,13 +14,13 @@ file is named as such instead of surfacing later as a shape error or a non-finit
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 import math
 from pathlib import Path
 from typing import Any
 
 from dtbench.errors import UserError
+from dtbench.fsutil import file_sha256
 from dtbench.train.config import TrainConfig
 
 RUN_JSON = "run.json"
@@ -47,11 +47,7 @@ DATASET_KEYS = ("env_id", "level", "fingerprint", "return_min", "return_max", "r
 
 
 def file_fingerprint(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return "sha256:" + h.hexdigest()
+    return "sha256:" + file_sha256(path)
 
 
 def _finite(x) -> bool:
