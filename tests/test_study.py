@@ -69,6 +69,10 @@ def test_shipped_studies_load():
         ("[grid]\nenvs=['hopper']\nmodels=['dt']", "needs 'levels'"),
         ("[grid\n", "not valid TOML"),
         (
+            "[grid]\nenvs=['hopper']\nlevels=['random']\nmodels=[{model='bc', seeds=[-1]}]",
+            "model bc: seeds must be",
+        ),
+        (
             "[grid]\nenvs=['hopper']\nlevels=['random']\nmodels=['dt']\n[train]\nset={zz=1}",
             "unknown key 'zz'",
         ),
@@ -306,6 +310,21 @@ def test_env_filter_runs_part_of_a_study_and_keeps_the_rest(cli, tmp_path):
     assert r.code == 2 and "not in study" in r.err
     r = cli("study", two, "--out", out, "--workers", "0")
     assert r.code == 2 and "--workers" in r.err
+
+
+def test_a_model_table_runs_at_its_own_seeds(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text(
+        "[grid]\nenvs=['hopper']\nlevels=['random', 'medium']\nseeds=[0, 1, 2, 3, 4]\n"
+        "models=['dt', {model='dt', context=1, seeds=[0, 1, 2]}, {model='bc', seeds=[7]}]"
+    )
+    s = load_study(str(p))
+    by = {}
+    for c in s.cells:
+        by.setdefault((c.model, c.context), set()).add(c.seed)
+    assert by == {("dt", None): {0, 1, 2, 3, 4}, ("dt", 1): {0, 1, 2}, ("bc", None): {7}}
+    assert len(s.cells) == 2 * (5 + 3 + 1)
+    assert len({c.name for c in s.cells}) == len(s.cells)
 
 
 def test_cells_run_seed_major():

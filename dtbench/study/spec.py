@@ -5,6 +5,7 @@
     envs = ["hopper"]            levels = ["random"]
     models = ["dt", "ddt"]       contexts = [20]        seeds = [0, 1]
     variants = [{}, {residual = "gated"}]     # config overrides per variant (optional)
+    models = [..., {model = "rvs", seeds = [0, 1]}]  # one configuration, at its own seeds
     [data]   transitions = 3000, seed = 0     # per dataset (optional: the level's default)
              policies = "d4rl-match"          # the behaviour policy set (or "v1")
     [train]  preset = "smoke", steps = 30, set = {lr = 1e-3}   (steps, set optional)
@@ -119,6 +120,10 @@ def _check_keys(doc: dict, source: str) -> None:
             )
 
 
+def _seed(s: Any) -> bool:
+    return isinstance(s, int) and not isinstance(s, bool) and s >= 0
+
+
 def _int(src: str, section: str, table: dict, key: str, default: int) -> int:
     v = table.get(key, default)
     if not isinstance(v, int) or isinstance(v, bool):
@@ -168,7 +173,7 @@ def load_study(name_or_path: str) -> Study:
         if k is not None and (not isinstance(k, int) or k < 1):
             raise UserError(f"{src}: contexts must be positive integers, got {k!r}")
     seeds = lst("seeds", [0])
-    if not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
+    if not all(_seed(s) for s in seeds):
         raise UserError(f"{src}: [grid] seeds must be non-negative integers, got {seeds}")
     variants = []
     for v in lst("variants", [{}]):
@@ -191,18 +196,26 @@ def load_study(name_or_path: str) -> Study:
     data = doc.get("data", {})
     res = doc.get("resources", {})
     # a model given as a name runs at every context × variant; a model given as a table
-    # ({model = "dt", context = 1, residual = "gated"}) is one configuration of its own
-    configs: list[tuple[str, int | None, tuple]] = []
+    # ({model = "dt", context = 1, residual = "gated"}) is one configuration of its own, at
+    # the grid's seeds or its own (seeds = [0, 1, 2]: an ablation at fewer seeds)
+    configs: list[tuple[str, int | None, tuple, list[int]]] = []
     for m in models:
         if isinstance(m, dict):
-            rest = {k: v for k, v in m.items() if k not in ("model", "context")}
+            rest = {k: v for k, v in m.items() if k not in ("model", "context", "seeds")}
             parse_overrides([f"{k}={rest[k]}" for k in rest])
-            configs.append((m["model"], m.get("context"), tuple(sorted(rest.items()))))
+            own = m.get("seeds", seeds)
+            if not isinstance(own, list) or not own or not all(_seed(s) for s in own):
+                raise UserError(
+                    f"{src}: model {m['model']}: seeds must be a non-empty list of "
+                    f"non-negative integers, got {own!r}"
+                )
+            configs.append((m["model"], m.get("context"), tuple(sorted(rest.items())), own))
         else:
-            configs += [(m, k, v) for k in contexts for v in variants]
+            configs += [(m, k, v, seeds) for k in contexts for v in variants]
     cells = [
         Cell(e, lv, m, k, v, s)
-        for e, lv, (m, k, v), s in itertools.product(envs, levels, configs, seeds)
+        for e, lv, (m, k, v, own) in itertools.product(envs, levels, configs)
+        for s in own
     ]
     study = Study(
         name=str(doc.get("name", path.stem)),
