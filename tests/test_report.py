@@ -15,9 +15,19 @@ from dtbench.report import build, write_report
 HOPPER = get_env("hopper")
 
 
-def synthetic_sweep(out, model, train_seed, fn, level="medium-expert", noise=30.0, context=20):
+def synthetic_sweep(
+    out,
+    model,
+    train_seed,
+    fn,
+    level="medium-expert",
+    noise=30.0,
+    context=20,
+    checkpoint="final",
+    noise_seed=None,
+):
     """A sweep directory whose achieved returns follow fn(target) (raw units)."""
-    rng = np.random.default_rng(train_seed)
+    rng = np.random.default_rng(train_seed if noise_seed is None else noise_seed)
     targets = np.linspace(0, 3600, 10)
     ep_t = np.repeat(targets, 5)
     rets = np.array([fn(t) for t in ep_t]) + rng.normal(0, noise, len(ep_t))
@@ -43,7 +53,7 @@ def synthetic_sweep(out, model, train_seed, fn, level="medium-expert", noise=30.
         "residual": "plain",
         "train_seed": train_seed,
         "train_steps": 100,
-        "checkpoint": "final",
+        "checkpoint": checkpoint,
         "env_id": "Hopper-v5",
         "dataset_level": level,
         "dataset_fingerprint": f"sha256:{level}",
@@ -423,3 +433,51 @@ def test_aggregates_across_datasets_with_rliable(tmp_path):
     out = write_report(r, tmp_path / "rep")
     assert (out / "figures" / "profiles.png").is_file()
     assert "Aggregates across datasets" in (out / "report.md").read_text()
+
+
+def test_best_checkpoint_is_reported_apart_and_its_held_out_gain_can_be_zero(tmp_path):
+    """Kept checkpoints that differ only by noise: the optimistic best beats the final
+    weights (the maximum of noisy scores) while the held-out gain stays near 0; a checkpoint
+    truly better than the final weights shows a held-out gain that says so."""
+    rows = {}
+    for case, lift in (("noise", 0.0), ("real", 800.0)):
+        root = tmp_path / case
+        for seed in range(4):
+            run = root / f"run{seed}"
+            for k, step in enumerate((20, 40, 60, 80, None)):
+                sweep = synthetic_sweep(
+                    run / ("sweep" if step is None else f"sweep-step{step}"),
+                    "dt",
+                    seed,
+                    lambda t, s=step, up=lift: 1500.0 + (up if s == 60 else 0.0),
+                    noise=150.0,
+                    checkpoint="final" if step is None else f"step {step}",
+                    noise_seed=10 * seed + k,
+                )
+                d = json.loads((sweep / "sweep.json").read_text())
+                d["protocol"]["run"] = str(run)  # the kept steps are sweeps of one run
+                (sweep / "sweep.json").write_text(json.dumps(d))
+        r = build([root], n_boot=20)
+        assert len(r.checkpoints) == 1
+        rows[case] = r.checkpoints.iloc[0]
+        # the other tables keep the final weights and each kept step as cells of their own
+        assert {"dt K=20", "dt K=20 (weights=step 20)", "dt K=20 (weights=step 60)"} <= set(
+            r.scores["label"]
+        )
+    noise, real = rows["noise"], rows["real"]
+    assert noise["label"] == "dt K=20" and noise["seeds"] == 4
+    assert noise["checkpoints"] == "20, 40, 60, 80, 100"
+    assert noise["best_mean"] > noise["final_mean"]  # optimistic by construction
+    assert noise["held_out_ci_low"] <= 0 <= noise["held_out_ci_high"]  # no real gain
+    assert real["best_steps"] == "60, 60, 60, 60"
+    assert real["held_out_ci_low"] > 0  # 800 raw ≈ 25 normalized, found on held-out episodes
+    out = write_report(build([tmp_path / "real"], n_boot=20), tmp_path / "rep")
+    assert "## Best checkpoint" in (out / "report.md").read_text()
+    assert (out / "tables" / "checkpoints.csv").is_file()
+
+
+def test_no_kept_checkpoints_leaves_the_best_checkpoint_table_empty(tmp_path):
+    for seed in range(2):
+        synthetic_sweep(tmp_path / f"s{seed}", "dt", seed, lambda t: 1500.0)
+    r = build([tmp_path], n_boot=20)
+    assert r.checkpoints.empty

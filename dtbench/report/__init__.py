@@ -13,8 +13,10 @@ import pandas as pd
 from dtbench.fsutil import atomic_path, check_out_path
 from dtbench.provenance import command_line, utc_now
 from dtbench.report.cells import Curve, build_curves
+from dtbench.report.checkpoints import checkpoint_table
 from dtbench.report.columns import (
     AGG_COLS,
+    BEST_COLS,
     BOUND_COLS,
     COMPARE_COLS,
     COST_COLS,
@@ -43,6 +45,7 @@ class Report:
     boundaries: pd.DataFrame
     twins: pd.DataFrame
     cost: pd.DataFrame
+    checkpoints: pd.DataFrame
     comparisons: pd.DataFrame
     aggregates: pd.DataFrame
     improvement: pd.DataFrame
@@ -93,7 +96,9 @@ def _protocol(curves: list[Curve], score_at: str | None, agg_notes: list[str]) -
         f"Each model is evaluated at {', '.join(map(str, n_t))} targets × "
         f"{', '.join(map(str, eps))} episodes; episode e of every target resets with seed "
         "0+e, so all models start from the same states.",
-        f"Weights: {', '.join(ckpt)} (the last checkpoint of each run, never the best).",
+        f"Weights: {', '.join(ckpt)} (a run's final weights, or a step it kept, labelled; "
+        "the best checkpoint only in its own table, chosen per seed on the evaluation itself "
+        "and, apart, on held-out episodes).",
         f"Precision at evaluation: {', '.join(prec)}.",
         f"Normalized scores use D4RL's references (random / expert return): {refs} "
         "(d4rl/infos.py, gym v2 envs). 'Of dataset best' rescales so that 100 = the best "
@@ -138,6 +143,7 @@ def build(
         bounds,
         twins_table(curves),
         cost,
+        checkpoint_table(curves, score_at),
         comparison_table(curves, cost, score_at),
         aggregate_table(agg_scores, reps) if many else pd.DataFrame(),
         improvement_table(agg_scores, reps) if many else pd.DataFrame(),
@@ -197,6 +203,19 @@ def _tables(r: Report) -> list[tuple[str, str, pd.DataFrame, dict[str, str], int
             TWIN_COLS,
             2,
             "no bc run with the same network as a conditioned model",
+        ),
+        (
+            "Best checkpoint",
+            "For runs that kept and swept weights along the way (keep_checkpoints): the final "
+            "weights' headline score beside the best checkpoint's, chosen per seed on the "
+            "evaluation itself as papers that report it do (optimistic: the maximum of noisy "
+            "scores), and the held-out gain: the checkpoint chosen on the episodes with even "
+            "reset seeds, scored on the odd ones, minus the final weights on those same odd "
+            "episodes (mean and 95% t-interval across seeds).",
+            r.checkpoints,
+            BEST_COLS,
+            1,
+            "no run kept and swept checkpoints",
         ),
         (
             "Comparisons",
@@ -302,6 +321,7 @@ TABLE_FILES = (
     "ablations",
     "boundaries",
     "twins",
+    "checkpoints",
     "comparisons",
     "aggregates",
     "improvement",

@@ -16,6 +16,21 @@ SCORE_COLS = {
     "at_best": "best target (after the fact)",
     "best_target": "at target",
 }
+BEST_COLS = {
+    "dataset": "dataset",
+    "label": "model",
+    "seeds": "seeds",
+    "checkpoints": "steps kept",
+    "score_target": "headline target",
+    "final_mean": "final weights",
+    "final_std": "± std",
+    "best_mean": "best checkpoint (optimistic)",
+    "best_std": "± std",
+    "best_steps": "chosen step per seed",
+    "held_out_gain": "held-out gain",
+    "held_out_ci_low": "CI low",
+    "held_out_ci_high": "CI high",
+}
 BOUND_COLS = {
     "dataset": "dataset",
     "label": "model",
