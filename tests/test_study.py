@@ -479,3 +479,19 @@ def test_a_study_sweeps_the_kept_checkpoints_of_each_cell(cli, tmp_path):
     assert r.code == 0 and "nothing to do" in r.err
     labels = set(pd.read_csv(out / "report" / "tables" / "scores.csv").label)
     assert labels == {"dt K=5", "dt K=5 (weights=step 10)", "dt K=5 (weights=step 20)"}
+    walls = [
+        json.loads((p / "sweep.json").read_text())["protocol"]["wall_s"] for p in run.glob("sweep*")
+    ]
+    cell = json.loads((out / "study.json").read_text())["cells"][run.name]
+    assert cell["sweep_s"] == pytest.approx(sum(walls), abs=0.2)  # every sweep of the cell
+    # trained, one kept step's sweep lost: redone from the kept weights, no dataset collected
+    before = pd.read_csv(run / "sweep-step10" / "sweep.csv")
+    shutil.rmtree(run / "sweep-step10")
+    shutil.rmtree(out / "datasets")
+    r = cli("study", path, "--out", out, "--workers", 1)
+    assert r.code == 0, r.err
+    assert not (out / "datasets").exists() or not list((out / "datasets").iterdir())
+    assert json.loads((out / "study.json").read_text())["cells"][run.name]["resumed"] == (
+        "trained before"
+    )
+    pd.testing.assert_frame_equal(pd.read_csv(run / "sweep-step10" / "sweep.csv"), before)

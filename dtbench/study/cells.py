@@ -71,12 +71,33 @@ def finished_cell(job: Job) -> dict[str, Any] | None:
     ):
         return None
     done = {"status": "done", "resumed": "nothing to do", "train_s": _train_s(run)}
-    try:  # the sweep's own wall time: a study stopped before it recorded it still shows it
-        wall = json.loads((run / "sweep" / "sweep.json").read_text())["protocol"]["wall_s"]
-        done["sweep_s"] = round(float(wall), 1)
+    try:  # the sweeps' own wall times: a study stopped before it recorded them still shows them
+        walls = [
+            float(json.loads((run / d / "sweep.json").read_text())["protocol"]["wall_s"])
+            for d, _ in sweeps_of(job)
+        ]
+        done["sweep_s"] = round(sum(walls), 1)
     except (ValueError, KeyError, TypeError):
         pass
     return done
+
+
+def needs_dataset(job: Job) -> bool:
+    """Whether the cell still trains: False when its run finished with the cell's config and
+    kept its weights (at most a sweep is missing, and a sweep reads no dataset)."""
+    from dtbench.train.config import TrainConfig
+    from dtbench.train.rundir import WEIGHTS, read_run
+
+    run = Path(job.run)
+    if not (run / WEIGHTS).is_file():
+        return True
+    try:
+        meta = read_run(run)
+    except UserError:
+        return True
+    return meta.get("status") != "finished" or (
+        TrainConfig.from_dict(meta["config"]) != TrainConfig.from_dict(job.config)
+    )
 
 
 def sweeps_of(job: Job) -> list[tuple[str, int | None]]:

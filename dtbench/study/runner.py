@@ -20,7 +20,7 @@ from pathlib import Path
 
 from dtbench.errors import UserError
 from dtbench.provenance import utc_now
-from dtbench.study.cells import Job, cell_job, finished_cell
+from dtbench.study.cells import Job, cell_job, finished_cell, needs_dataset
 from dtbench.study.executors import local_executor, ray_executor
 from dtbench.study.spec import Cell, Study
 from dtbench.study.state import StateFile, lock_study
@@ -142,9 +142,10 @@ def _run_locked(study, out, chosen, executor, address, live, workers) -> dict[st
     jobs = order_jobs(jobs, lambda name, info: state.update(name, **info))
     if live is not None:
         live(state.cells)  # the cells found done, at once
-    # only the datasets that cells still train on: a finished study, or a published one
-    # (results without datasets), collects nothing
-    prepare_datasets(study, out, needed={Path(j.dataset).stem for j in jobs}, state=state)
+    # only the datasets that cells still train on: a finished study, a published one
+    # (results without datasets), or one that lacks only sweeps collects nothing
+    needed = {Path(j.dataset).stem for j in jobs if needs_dataset(j)}
+    prepare_datasets(study, out, needed=needed, state=state)
     if executor == "local":
         local_executor(jobs, study.threads_per_cell, on_event, workers)
     elif executor == "ray":
