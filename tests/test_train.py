@@ -334,8 +334,11 @@ def test_exposure_matching_raises_the_batch(hopper_random, tmp_path, monkeypatch
     tr, _ = start_run(hopper_random, cfg, tmp_path / "run")
     tr.finish(tr.train())
     assert sizes == [80, 80]
+    # above the reference K the batch shrinks: K=40 against 20 trains on half the segments
+    longer = {"context": 40, "match_targets": 20}
+    assert resolve_config("cpu", "dt", 11, 3, longer).effective_batch == 32
     with pytest.raises(UserError, match="match_targets"):
-        resolve_config("smoke", "dt", 11, 3, {"context": 10, "match_targets": 5})
+        resolve_config("smoke", "dt", 11, 3, {"context": 10, "match_targets": -5})
 
 
 def test_rtg_clip_bounds_come_from_the_training_data(hopper_random, tmp_path):

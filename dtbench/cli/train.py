@@ -54,8 +54,8 @@ def train(
     ),
     match_targets: int = typer.Option(
         None,
-        help="exposure matching: with K < K_REF, batches of batch × K_REF / K segments, so "
-        "the run sees as many action targets a step as a K_REF run",
+        help="exposure matching: batches of batch × K_REF / K segments (larger below K_REF, "
+        "smaller above), so the run sees as many action targets a step as a K_REF run",
         metavar="K_REF",
     ),
     device: str = typer.Option(None, help="auto, cpu or cuda (may change on --resume)"),

@@ -30,9 +30,9 @@ class TrainConfig:
     device: str = "auto"  # auto | cpu | cuda
     bf16: str = "auto"  # auto | on | off: bf16 autocast (auto: on where the CPU has AMX, CUDA)
     threads: int = 0  # torch CPU threads; 0 = all cores
-    # exposure matching: a run with context K < match_targets trains on batches of
-    # batch_size × match_targets / K segments, so that it sees as many action targets per
-    # step as a K = match_targets run (0 = off)
+    # exposure matching: a run with context K trains on batches of batch_size ×
+    # match_targets / K segments (rounded), so that it sees as many action targets per step
+    # as a K = match_targets run: a larger batch below it, a smaller one above (0 = off)
     match_targets: int = 0
     # steps whose weights are kept in RUN/checkpoints/ for later sweeps (budget curves)
     keep_checkpoints: tuple[int, ...] = ()
@@ -71,10 +71,7 @@ class TrainConfig:
                 "eval_every >= 0, eval_episodes >= 1",
             ),
             (self.threads >= 0, "threads must be >= 0"),
-            (
-                self.match_targets == 0 or self.match_targets >= self.model.context,
-                f"match_targets must be 0 or >= the context ({self.model.context})",
-            ),
+            (self.match_targets >= 0, "match_targets must be >= 0 (0 = off)"),
         ]
         for ok, message in checks:
             if not ok:
