@@ -386,6 +386,25 @@ def test_status_reports_a_study_without_running_it(cli, tmp_path):
         line = next(ln for ln in r.out.splitlines() if name in ln)
         assert f"{c['train_s']:,.0f}" in line and "done" in line
     assert (out / "study.json").read_text() == before  # read-only
+    assert "left:" not in r.out
+
+
+def test_status_estimates_the_time_left_from_done_cells_of_the_same_config(tmp_path):
+    from dtbench.study.state import _time_left
+
+    cells = {
+        "hopper-medium__dt__seed0": {"status": "done", "train_s": 100.0, "sweep_s": 10.0},
+        "walker2d-medium__dt__seed0": {"status": "done", "train_s": 300.0, "sweep_s": 10.0},
+        "hopper-medium__dt__seed1": {"status": "pending"},
+        "hopper-medium__dt__seed2": {"status": "running"},
+        "hopper-medium__bc__seed0": {"status": "pending"},  # no done bc: not counted
+    }
+    run = tmp_path / "runs" / "hopper-medium__dt__seed2"
+    run.mkdir(parents=True)
+    (run / "run.json").write_text(json.dumps({"config": {"steps": 400}}))
+    (run / "metrics.csv").write_text("step,loss\n100,1.0\n300,0.5\n")  # 3/4 trained
+    left, unknown = _time_left(tmp_path, cells)
+    assert left == pytest.approx(210.0 + 210.0 / 4) and unknown == 1
 
 
 @pytest.mark.slow

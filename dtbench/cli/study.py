@@ -128,6 +128,15 @@ def study(
             f"done cells: training {st['train_s'] / 3600:.2f} h, sweeps "
             f"{st['sweep_s'] / 60:.1f} min (summed over cells)"
         )
+        n_left = sum(v for k, v in st["counts"].items() if k != "done")
+        if n_left:
+            guess = f"≈ {st['left_s'] / 3600:.1f} core-hours" if st["left_s"] else "unknown"
+            unk = st["left_unknown"]
+            lines.append(
+                f"left: {n_left} cells, {guess} (each from the done cells of its configuration"
+                + (f"; {unk} with none done yet, not counted" if unk else "")
+                + ")"
+            )
         lines.append(
             f"running now: {st['running']}"
             if st["running"]

@@ -109,6 +109,7 @@ def study_status(out: Path) -> dict[str, Any]:
     for c in cells.values():
         counts[c.get("status", "pending")] = counts.get(c.get("status", "pending"), 0) + 1
     done = [c for c in cells.values() if c.get("status") == "done"]
+    left_s, unknown = _time_left(out, cells)
     return {
         "name": doc.get("name"),
         "running": lock_holder(out),
@@ -117,4 +118,39 @@ def study_status(out: Path) -> dict[str, Any]:
         "datasets": doc.get("datasets", {}),
         "train_s": sum(c.get("train_s", 0.0) for c in done),
         "sweep_s": sum(c.get("sweep_s", 0.0) for c in done),
+        "left_s": left_s,
+        "left_unknown": unknown,
     }
+
+
+def _time_left(out: Path, cells: dict[str, dict]) -> tuple[float, int]:
+    """Core-seconds the unfinished cells still need, from the done cells of the same
+    configuration (the cell name less dataset and seed; median training + sweep seconds),
+    less the part of a started cell's training already done; and how many unfinished cells
+    have no done cell of their configuration to go by."""
+    import statistics
+
+    def config(name: str) -> str:
+        return name.split("__")[1] if name.count("__") == 2 else name
+
+    cost: dict[str, list[float]] = {}
+    for name, c in cells.items():
+        if c.get("status") == "done" and c.get("train_s"):
+            cost.setdefault(config(name), []).append(c["train_s"] + c.get("sweep_s", 0.0))
+    left, unknown = 0.0, 0
+    for name, c in cells.items():
+        if c.get("status") == "done":
+            continue
+        if config(name) not in cost:
+            unknown += 1
+            continue
+        each = statistics.median(cost[config(name)])
+        run = out / "runs" / name
+        try:  # a started cell: the share of its steps still to train
+            steps = read_json(run / "run.json")["config"]["steps"]
+            lines = (run / "metrics.csv").read_text().strip().splitlines()
+            each *= 1.0 - min(1.0, int(lines[-1].split(",")[0]) / steps) if len(lines) > 1 else 1
+        except (OSError, ValueError, KeyError, TypeError, UserError):
+            pass
+        left += each
+    return left, unknown
