@@ -245,15 +245,31 @@ def test_killed_study_restarts_to_the_same_results(tmp_path):
 
 
 @pytest.mark.slow
-def test_ray_executor_runs_the_smoke_study_like_the_local_one(tmp_path):
+def test_ray_executor_runs_the_smoke_study_like_the_local_one(tmp_path, monkeypatch):
     pytest.importorskip("ray")
-    study = load_study("smoke")
-    cells = run_study(study, tmp_path / "ray", executor="ray")
-    assert len(cells) == 6 and all(c["status"] == "done" for c in cells.values())
+    from dtbench.study import cells as cells_module
+
+    real = cells_module.run_cell
+
+    def run_cell(job):  # shipped to the Ray worker by value: it reports its priority
+        return {**real(job), "niceness": os.nice(0)}
+
+    monkeypatch.setattr(cells_module, "run_cell", run_cell)
+    monkeypatch.delenv("RAY_worker_niceness", raising=False)
+
+    def small():  # two of the smoke study's cells: Ray's start dominates the test's time
+        s = load_study("smoke")
+        s.cells = [c for c in s.cells if c.seed == 0 and c.model in ("dt", "ddt")]
+        return s
+
+    cells = run_study(small(), tmp_path / "ray", executor="ray")
+    assert len(cells) == 2 and all(c["status"] == "done" for c in cells.values())
+    # a Ray started by the study runs its cells at the study's priority, not Ray's default
+    # niceness 15 (at which they crawl beside any other load)
+    assert {c["niceness"] for c in cells.values()} == {os.nice(0)}
+    monkeypatch.setattr(cells_module, "run_cell", real)
     # the same cells through the local executor give the same tables
-    small = load_study("smoke")
-    small.cells = [c for c in small.cells if c.seed == 0 and c.model in ("dt", "ddt")]
-    run_study(small, tmp_path / "local")
+    run_study(small(), tmp_path / "local")
     a, b = sweeps(tmp_path / "local"), sweeps(tmp_path / "ray")
     assert len(a) == 2
     for k in a:
