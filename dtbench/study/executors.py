@@ -134,7 +134,7 @@ def ray_executor(
         if address is None:
             # a Ray started here runs its workers at niceness 15 unless told otherwise: the
             # cells are the study's work, not a background chore, and at 15 they yield to
-            # any other load (measured on 2 busy cores: a cell 12× slower than locally)
+            # any other load (beside 2 busy cores a smoke cell took 80 s against 5 s)
             os.environ.setdefault("RAY_worker_niceness", "0")
         ray.init(
             address=address, include_dashboard=False, log_to_driver=False, configure_logging=False
