@@ -425,3 +425,9 @@ def test_the_wheel_lists_every_package():
         f"dtbench.{p.parent.name}" for p in (root / "dtbench").glob("*/__init__.py")
     }
     assert listed == found | {"dtbench._data"}
+
+
+def test_bench_collect_refuses_too_few_learner_steps_before_any_work(cli):
+    one_line_error(
+        cli("bench", "collect", "--learner-steps", 300, "--transitions", 8), "--learner-steps 300"
+    )

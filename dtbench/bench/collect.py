@@ -11,6 +11,7 @@ from dtbench.behavior.levels import uniform_random_policy
 from dtbench.behavior.policy import TanhGaussianActor
 from dtbench.behavior.rollouts import rollout_transitions
 from dtbench.envs import get_env, make_vector_env
+from dtbench.errors import UserError
 
 
 def raw_steps_per_s(env_name: str, num_envs: int, steps: int, seed: int = 0) -> float:
@@ -86,7 +87,13 @@ def _dtbench_rate(names: list[str], warm: int, steps: int, bf16: bool) -> float:
     with tempfile.TemporaryDirectory() as d:
         envs = [get_env(n) for n in names]
         train_group(envs, [Path(d) / n for n in names], recipe, clock, bf16=bf16)
-    (n0, t0), (n1, t1) = next(m for m in clock.marks if m[0] > warm), clock.marks[-1]
+    after = [m for m in clock.marks if m[0] > warm]
+    if len(after) < 2:
+        raise UserError(
+            f"{steps} learner steps after {warm} are too few to time: the learner reports its "
+            "progress every 500 steps"
+        )
+    (n0, t0), (n1, t1) = after[0], after[-1]
     return (n1 - n0) * len(names) / (t1 - t0)
 
 
