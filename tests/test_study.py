@@ -418,8 +418,7 @@ def test_status_estimates_the_time_left_from_done_cells_of_the_same_config(tmp_p
     run = tmp_path / "runs" / "hopper-medium__dt__seed2"
     run.mkdir(parents=True)
     (run / "run.json").write_text(json.dumps({"config": {"steps": 400}}))
-    (run / "metrics.csv").write_text("step,loss\n100,1.0\n300,0.5\n")  # 3/4 trained
-    left, unknown = _time_left(tmp_path, cells)
+    left, unknown = _time_left(tmp_path, cells, {"hopper-medium__dt__seed2": 300})  # 3/4 trained
     assert left == pytest.approx(210.0 + 210.0 / 4) and unknown == 1
 
 

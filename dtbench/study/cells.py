@@ -56,19 +56,10 @@ def finished_cell(job: Job) -> dict[str, Any] | None:
     None when there is work left. Cheap: reads run.json only. The weights are not needed:
     a cell's result is its sweeps, and a published study directory (docs/results) keeps
     run.json, metrics.csv and the sweeps, not the weights, checkpoints or datasets."""
-    from dtbench.train.config import TrainConfig
-    from dtbench.train.rundir import read_run
-
     run = Path(job.run)
     if not all((run / d / "sweep.json").is_file() for d, _ in sweeps_of(job)):
         return None
-    try:
-        meta = read_run(run)
-    except UserError:
-        return None
-    if meta.get("status") != "finished" or TrainConfig.from_dict(meta["config"]) != (
-        TrainConfig.from_dict(job.config)
-    ):
+    if not _trained(job):
         return None
     done = {"status": "done", "resumed": "nothing to do", "train_s": _train_s(run)}
     try:  # the sweeps' own wall times: a study stopped before it recorded them still shows them
@@ -82,22 +73,26 @@ def finished_cell(job: Job) -> dict[str, Any] | None:
     return done
 
 
+def _trained(job: Job) -> bool:
+    """Whether the cell's run.json records a finished run with the cell's config."""
+    from dtbench.train.config import TrainConfig
+    from dtbench.train.rundir import read_run
+
+    try:
+        meta = read_run(Path(job.run))
+    except UserError:
+        return False
+    return meta.get("status") == "finished" and (
+        TrainConfig.from_dict(meta["config"]) == TrainConfig.from_dict(job.config)
+    )
+
+
 def needs_dataset(job: Job) -> bool:
     """Whether the cell still trains: False when its run finished with the cell's config and
     kept its weights (at most a sweep is missing, and a sweep reads no dataset)."""
-    from dtbench.train.config import TrainConfig
-    from dtbench.train.rundir import WEIGHTS, read_run
+    from dtbench.train.rundir import WEIGHTS
 
-    run = Path(job.run)
-    if not (run / WEIGHTS).is_file():
-        return True
-    try:
-        meta = read_run(run)
-    except UserError:
-        return True
-    return meta.get("status") != "finished" or (
-        TrainConfig.from_dict(meta["config"]) != TrainConfig.from_dict(job.config)
-    )
+    return not ((Path(job.run) / WEIGHTS).is_file() and _trained(job))
 
 
 def sweeps_of(job: Job) -> list[tuple[str, int | None]]:

@@ -99,17 +99,19 @@ def study_status(out: Path) -> dict[str, Any]:
         raise UserError(f"no study in {out} (it has no {STATE})")
     doc = read_json(path)
     cells = doc.get("cells", {})
+    trained: dict[str, int] = {}  # the step each unfinished cell's run has reached
     for name, c in cells.items():  # a cell the pool is on shows as queued: read its run
         metrics = out / "runs" / name / "metrics.csv"
         if c.get("status") != "done" and metrics.is_file():
             lines = metrics.read_text().strip().splitlines()
-            if len(lines) > 1:
-                c["resumed"] = f"trained to step {lines[-1].split(',')[0]}"
+            if len(lines) > 1 and lines[-1].split(",")[0].isdigit():
+                trained[name] = int(lines[-1].split(",")[0])
+                c["resumed"] = f"trained to step {trained[name]}"
     counts: dict[str, int] = {}
     for c in cells.values():
         counts[c.get("status", "pending")] = counts.get(c.get("status", "pending"), 0) + 1
     done = [c for c in cells.values() if c.get("status") == "done"]
-    left_s, unknown = _time_left(out, cells)
+    left_s, unknown = _time_left(out, cells, trained)
     return {
         "name": doc.get("name"),
         "running": lock_holder(out),
@@ -123,7 +125,7 @@ def study_status(out: Path) -> dict[str, Any]:
     }
 
 
-def _time_left(out: Path, cells: dict[str, dict]) -> tuple[float, int]:
+def _time_left(out: Path, cells: dict[str, dict], trained: dict[str, int]) -> tuple[float, int]:
     """Core-seconds the unfinished cells still need, from the done cells of the same
     configuration (the cell name less dataset and seed; median training + sweep seconds),
     less the part of a started cell's training already done; and how many unfinished cells
@@ -145,12 +147,11 @@ def _time_left(out: Path, cells: dict[str, dict]) -> tuple[float, int]:
             unknown += 1
             continue
         each = statistics.median(cost[config(name)])
-        run = out / "runs" / name
-        try:  # a started cell: the share of its steps still to train
-            steps = read_json(run / "run.json")["config"]["steps"]
-            lines = (run / "metrics.csv").read_text().strip().splitlines()
-            each *= 1.0 - min(1.0, int(lines[-1].split(",")[0]) / steps) if len(lines) > 1 else 1
-        except (OSError, ValueError, KeyError, TypeError, UserError):
-            pass
+        if name in trained:  # a started cell: the share of its steps still to train
+            try:
+                steps = read_json(out / "runs" / name / "run.json")["config"]["steps"]
+                each *= 1.0 - min(1.0, trained[name] / steps)
+            except (OSError, KeyError, TypeError, ZeroDivisionError, UserError):
+                pass
         left += each
     return left, unknown
