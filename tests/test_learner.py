@@ -171,6 +171,14 @@ def test_cli_trains_and_rejects_bad_input(cli, tmp_path):
         r = cli("behavior", "train", *args)
         assert r.code == 2, (args, r.err)
         assert len(r.err.strip().splitlines()) == 1
+    for args in (
+        ("hopper", "--work", tmp_path / "none"),
+        ("hopper", "--work", work, "--rule", "v9"),
+    ):
+        r = cli("behavior", "select", *args, "--out", tmp_path / "out")
+        assert r.code == 2, (args, r.err)
+        assert len(r.err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.slow
@@ -326,3 +334,60 @@ def test_medium_only_select_ships_medium_first_and_the_full_select_keeps_it(tmp_
         build_dataset(HOPPER, "expert", 50).attrs["expert_policy_return"]
         == (full["expert"]["return_mean"])
     )
+
+
+def test_conservative_levels_pick_the_nearest_deterministic_return_within_the_window(
+    tmp_path, monkeypatch
+):
+    """NeoRL-style levels: for each fraction f, of the snapshots whose training evaluation lies
+    in [0.4, 1.8] × f × the expert's deterministic return, the one whose deterministic return
+    is nearest f × it; a snapshot outside the window is not picked even when it is nearer.
+    The returns are set by hand (evals.csv and a stand-in for the measurement, which reads the
+    snapshot's step from its evaluation seed); `progress` hears of every measurement."""
+    import shutil
+
+    from dtbench.behavior import recipe, shipped
+
+    monkeypatch.setattr(shipped, "d4rl_medium_range", lambda env: (-1e9, 1e9))
+    monkeypatch.setitem(shipped.EXPERT_FLOOR, "hopper", -1e9)
+    work = tmp_path / "learner"
+    train_group([HOPPER], [work], TINY, bf16=False)
+    steps = range(25, 301, 25)  # 12 snapshots; training evaluations 100, 200, ..., 1200
+    for s in steps:
+        src = work / "snapshots" / "00000100.safetensors"
+        if s % 100:
+            shutil.copy(src, work / "snapshots" / f"{s:08d}.safetensors")
+    with open(work / "evals.csv", "w") as f:
+        f.write("step,return_mean,return_std,episodes,wall_s\n")
+        f.writelines(f"{s},{4.0 * s},1.0,2,0.0\n" for s in steps)
+    det = {s: 4.0 * s + 50 for s in steps}  # the expert (300): 1,250 deterministic
+    det[25] = 0.25 * 1250  # exactly a quarter, but its training evaluation (100) is outside
+    calls = []
+
+    def fake(actor, env, episodes, seed, deterministic=False):
+        step = seed - (30_000 if deterministic else 20_000)
+        calls.append((step, deterministic))
+        return (det[step], 5.0) if deterministic else (4.0 * step, 10.0 + step / 1000)
+
+    monkeypatch.setattr(recipe, "evaluate_actor", fake)
+    said = []
+    out = tmp_path / "out"
+    card = shipped.select_policies(
+        HOPPER, work, out, 2, "d4rl-match", conservative=True, progress=said.append
+    )
+    assert card["expert"]["step"] == 300 and card["expert_deterministic_return"] == 1250
+    # low: want 312.5, window 125–562.5 → steps 50–125 (det 250, 350, 450, 550) → 75
+    # medium: want 625 → 150 (det 650); high: want 937.5 → 225 (det 950)
+    assert {lv: card[lv]["step"] for lv in shipped.CONSERVATIVE} == {
+        "conservative-low": 75,
+        "conservative-medium": 150,
+        "conservative-high": 225,
+    }
+    for lv, f in shipped.CONSERVATIVE.items():
+        c = card[lv]
+        assert c["deterministic"] and c["target_fraction"] == f
+        assert c["fraction_of_expert"] == pytest.approx(det[c["step"]] / 1250)
+        assert card["files"][f"{lv}.safetensors"] == shipped.file_sha256(out / f"{lv}.safetensors")
+    assert not any(s == 25 and d for s, d in calls)  # outside every window: never measured
+    assert len(said) == len(calls) and said[-1].startswith(f"{len(calls)} snapshots measured")
+    assert any("conservative-high, candidate" in m for m in said)

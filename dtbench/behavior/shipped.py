@@ -13,6 +13,7 @@ the sha256 of each of those files; a file that does not match its card is refuse
 from __future__ import annotations
 
 import csv
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -123,6 +124,7 @@ def select_policies(
     rule: str = "v1",
     conservative: bool = False,
     medium_only: bool = False,
+    progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Choose expert and medium from a learner's snapshots and write them with their card.
 
@@ -138,6 +140,8 @@ def select_policies(
     Only snapshots present are considered (a packed learner keeps some: portable.py).
     `medium_only` (d4rl-match): the medium and its replay now, the expert when the learner
     reaches the floor; a later full selection into the same folder keeps that medium.
+    `progress` is told, after each snapshot measured, what has been measured so far (the
+    conservative levels alone can measure hundreds: about an hour of one core).
     """
     if rule not in RULES:
         raise UserError(f"unknown selection rule '{rule}': {', '.join(RULES)}")
@@ -158,8 +162,17 @@ def select_policies(
     def snap(step: int) -> Path:
         return work / "snapshots" / f"{step:08d}.safetensors"
 
-    def measure(step: int) -> tuple[float, float]:
-        return evaluate_actor(load_actor(snap(step)), env, episodes, seed=20_000 + step)
+    count = [0]
+
+    def tell(what: str, step: int) -> None:
+        count[0] += 1
+        if progress is not None:
+            progress(f"{count[0]} snapshots measured ({what}: step {step})")
+
+    def measure(step: int, what: str) -> tuple[float, float]:
+        m = evaluate_actor(load_actor(snap(step)), env, episodes, seed=20_000 + step)
+        tell(what, step)
+        return m
 
     evals = [e for e in evals if snap(e[0]).is_file()]
     if not evals:
@@ -167,7 +180,7 @@ def select_policies(
     out = Path(out) if out else env_dir(env, rule)
     kept = None if medium_only else _pending_card(out, env, state)
     top = sorted(evals, key=lambda e: -e[1])[:CANDIDATES]
-    measured = {step: measure(step) for step, _ in top} if not medium_only else {}
+    measured = {step: measure(step, "expert") for step, _ in top} if not medium_only else {}
     if medium_only:
         expert_step, expert_ret = max(st for st, _ in evals) + 1, float("nan")
     else:
@@ -201,7 +214,7 @@ def select_policies(
             break
         if not (0.6 * lo <= ret <= 1.4 * hi):
             continue  # far outside the band on the training evaluation: not worth measuring
-        m = measured.get(step) or measure(step)
+        m = measured.get(step) or measure(step, "medium")
         measured[step] = m
         if lo <= m[0] <= hi:
             # v1: the earliest in the band; d4rl-match: the steadiest (lowest std) of them
@@ -282,7 +295,7 @@ def select_policies(
             card["retrain"] += " --medium-only"
     card["replay"] = {"file": "replay.hdf5", "transitions": medium_step}
     if conservative and not medium_only:
-        card.update(_conservative(env, evals, expert_step, snap, episodes, out))
+        card.update(_conservative(env, evals, expert_step, snap, episodes, out, tell))
     files = [*POLICY_FILES, *(f"{lv}.safetensors" for lv in CONSERVATIVE if lv in card)]
     if medium_only:
         files.remove("expert.safetensors")
@@ -339,18 +352,20 @@ def _ship(
     }
 
 
-def _conservative(env, evals, expert_step, snap, episodes, out) -> dict[str, Any]:
+def _conservative(env, evals, expert_step, snap, episodes, out, tell) -> dict[str, Any]:
     """NeoRL-style levels: for each fraction f of the expert's deterministic return, the
     snapshot (up to the expert's) whose deterministic return over `episodes` fresh episodes
     is closest to f × it. Candidates are preselected by their training evaluation."""
     from dtbench.behavior.recipe import evaluate_actor
 
-    def det(step: int) -> tuple[float, float]:
-        return evaluate_actor(
+    def det(step: int, what: str) -> tuple[float, float]:
+        m = evaluate_actor(
             load_actor(snap(step)), env, episodes, seed=30_000 + step, deterministic=True
         )
+        tell(what, step)
+        return m
 
-    best, _ = det(expert_step)
+    best, _ = det(expert_step, "expert, deterministic")
     cache: dict[int, tuple[float, float]] = {}
     picked: dict[str, Any] = {}
     for level, f in CONSERVATIVE.items():
@@ -358,8 +373,9 @@ def _conservative(env, evals, expert_step, snap, episodes, out) -> dict[str, Any
         steps = [s for s, r in evals if s <= expert_step and 0.4 * want <= r <= 1.8 * want]
         if not steps:
             raise UserError(f"no snapshot near {f:.0%} of the expert's return ({want:.0f})")
-        for s in steps:
-            cache.setdefault(s, det(s))
+        for i, s in enumerate(steps, 1):
+            if s not in cache:
+                cache[s] = det(s, f"{level}, candidate {i} of {len(steps)}")
         step = min(steps, key=lambda s: abs(cache[s][0] - want))
         picked[level] = _ship(
             env,

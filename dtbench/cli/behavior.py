@@ -114,15 +114,17 @@ def behavior_select(
     from dtbench.envs import get_env
 
     info = get_env(env)
-    card = select_policies(
-        info,
-        work or default_learner_dir(info),
-        out_dir,
-        episodes,
-        rule,
-        conservative and not medium_only,
-        medium_only,
-    )
+    with err.status("measuring snapshots") as status:
+        card = select_policies(
+            info,
+            work or default_learner_dir(info),
+            out_dir,
+            episodes,
+            rule,
+            conservative and not medium_only,
+            medium_only,
+            progress=status.update,
+        )
     for name in (
         "expert",
         "medium",
