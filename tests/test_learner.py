@@ -336,14 +336,10 @@ def test_medium_only_select_ships_medium_first_and_the_full_select_keeps_it(tmp_
     )
 
 
-def test_conservative_levels_pick_the_nearest_deterministic_return_within_the_window(
-    tmp_path, monkeypatch
-):
-    """NeoRL-style levels: for each fraction f, of the snapshots whose training evaluation lies
-    in [0.4, 1.8] × f × the expert's deterministic return, the one whose deterministic return
-    is nearest f × it; a snapshot outside the window is not picked even when it is nearer.
-    The returns are set by hand (evals.csv and a stand-in for the measurement, which reads the
-    snapshot's step from its evaluation seed); `progress` hears of every measurement."""
+def _hand_set_learner(tmp_path, monkeypatch):
+    """A tiny learner with 12 snapshots whose returns are set by hand: training evaluations
+    4 × step in evals.csv, and a stand-in for the measurement (it reads the snapshot's step
+    from its evaluation seed) that records its calls. Expert (300): 1,250 deterministic."""
     import shutil
 
     from dtbench.behavior import recipe, shipped
@@ -360,7 +356,7 @@ def test_conservative_levels_pick_the_nearest_deterministic_return_within_the_wi
     with open(work / "evals.csv", "w") as f:
         f.write("step,return_mean,return_std,episodes,wall_s\n")
         f.writelines(f"{s},{4.0 * s},1.0,2,0.0\n" for s in steps)
-    det = {s: 4.0 * s + 50 for s in steps}  # the expert (300): 1,250 deterministic
+    det = {s: 4.0 * s + 50 for s in steps}
     det[25] = 0.25 * 1250  # exactly a quarter, but its training evaluation (100) is outside
     calls = []
 
@@ -370,6 +366,20 @@ def test_conservative_levels_pick_the_nearest_deterministic_return_within_the_wi
         return (det[step], 5.0) if deterministic else (4.0 * step, 10.0 + step / 1000)
 
     monkeypatch.setattr(recipe, "evaluate_actor", fake)
+    return work, det, calls
+
+
+def test_conservative_levels_pick_the_nearest_deterministic_return_within_the_window(
+    tmp_path, monkeypatch
+):
+    """NeoRL-style levels: for each fraction f, of the snapshots whose training evaluation lies
+    in [0.4, 1.8] × f × the expert's deterministic return, the one whose deterministic return
+    is nearest f × it; a snapshot outside the window is not picked even when it is nearer.
+    The returns are set by hand (evals.csv and a stand-in for the measurement, which reads the
+    snapshot's step from its evaluation seed); `progress` hears of every measurement."""
+    from dtbench.behavior import shipped
+
+    work, det, calls = _hand_set_learner(tmp_path, monkeypatch)
     said = []
     out = tmp_path / "out"
     card = shipped.select_policies(
@@ -390,4 +400,52 @@ def test_conservative_levels_pick_the_nearest_deterministic_return_within_the_wi
         assert card["files"][f"{lv}.safetensors"] == shipped.file_sha256(out / f"{lv}.safetensors")
     assert not any(s == 25 and d for s, d in calls)  # outside every window: never measured
     assert len(said) == len(calls) and said[-1].startswith(f"{len(calls)} snapshots measured")
-    assert any("conservative-high, candidate" in m for m in said)
+    assert any("conservative-medium, candidate" in m for m in said)
+    assert calls.count((300, True)) == 1  # the expert's, measured once for every use
+
+
+def test_select_resumes_from_the_measurements_it_recorded(tmp_path, monkeypatch):
+    """A selection stopped part-way measures again only what it had not measured; a snapshot
+    whose file changed, or other package versions, are measured afresh."""
+    from dtbench.behavior import shipped
+
+    work, det, calls = _hand_set_learner(tmp_path, monkeypatch)
+    args = dict(episodes=2, rule="d4rl-match", conservative=True)
+    full = shipped.select_policies(HOPPER, work, tmp_path / "a", **args)
+    n = len(calls)
+    (work / shipped.Measurements.NAME).unlink()
+
+    def stop_after(k):
+        def progress(msg):
+            if len([m for m in said if "measured" in m]) >= k:
+                raise KeyboardInterrupt
+            said.append(msg)
+
+        return progress
+
+    said = []
+    with pytest.raises(KeyboardInterrupt):  # stopped after 7 measurements
+        shipped.select_policies(HOPPER, work, tmp_path / "b", progress=stop_after(7), **args)
+    del calls[:]
+    said = []
+    again = shipped.select_policies(HOPPER, work, tmp_path / "b", progress=said.append, **args)
+    assert len(calls) == n - 8  # the 8th was measured before the stop, so recorded too
+    assert "8 from an earlier run" in said[-1]
+    for lv in ("expert", "medium", *shipped.CONSERVATIVE):
+        assert again[lv] == full[lv]
+    del calls[:]
+    shipped.select_policies(HOPPER, work, tmp_path / "c", **args)
+    assert calls == []  # everything recorded
+    snap = work / "snapshots" / "00000150.safetensors"  # conservative-medium's pick
+    snap.write_bytes((work / "snapshots" / "00000175.safetensors").read_bytes()[:-1] + b" ")
+    shipped.select_policies(HOPPER, work, tmp_path / "d", **args)
+    assert sorted(calls) == [(150, False), (150, True)]  # its medium and deterministic runs
+    del calls[:]
+    real = shipped.package_versions
+
+    def other():
+        return {**real(), "mujoco": "0.0"}
+
+    monkeypatch.setattr(shipped, "package_versions", other)
+    shipped.select_policies(HOPPER, work, tmp_path / "e", **args)
+    assert len(calls) == n

@@ -26,7 +26,7 @@ from dtbench.envs import EnvInfo
 from dtbench.errors import UserError
 from dtbench.fsutil import file_sha256, read_json, write_json
 from dtbench.paths import policy_set_dir
-from dtbench.provenance import utc_now
+from dtbench.provenance import package_versions, utc_now
 
 RULES = {"d4rl-match": "d4rl-match", "v1": "v1"}
 MEDIUM_BAND = (1 / 3, 1 / 2)  # v1: of the expert's return (docs/behavior.md)
@@ -116,6 +116,47 @@ def medium_range(env: EnvInfo, expert_return: float) -> tuple[float, float]:
     return lo, hi
 
 
+class Measurements:
+    """The returns `select` measured, kept in the learner's `measurements.json`, so that a
+    selection stopped part-way (the conservative levels alone take about an hour) resumes
+    where it stopped. A measurement is a fixed computation (snapshot file, episodes, reset
+    and noise seed, deterministic or not); the key holds all of them, the snapshot by its
+    sha256. Measured under other versions of the packages that simulate or act (gymnasium,
+    mujoco, numpy, torch), the file is ignored and rewritten."""
+
+    NAME = "measurements.json"
+
+    def __init__(self, work: Path, env: EnvInfo):
+        self.path, self.env = Path(work) / self.NAME, env
+        v = package_versions()
+        self.versions = {k: v.get(k) for k in ("gymnasium", "mujoco", "numpy", "torch")}
+        old = read_json(self.path) if self.path.is_file() else {}
+        same = old.get("env_id") == env.env_id and old.get("versions") == self.versions
+        self.entries: dict[str, list[float]] = dict(old.get("entries", {})) if same else {}
+        self.earlier = set(self.entries)  # recorded by an earlier run
+
+    @staticmethod
+    def key(snapshot: Path, step: int, episodes: int, seed: int, det: bool) -> str:
+        return f"{step}|{file_sha256(snapshot)}|{episodes}|{seed}|{'det' if det else 'sampled'}"
+
+    def status(self, *what) -> str:
+        """'new' (not measured yet), 'earlier' (by an earlier run) or 'now' (by this one)."""
+        k = self.key(*what)
+        return "earlier" if k in self.earlier else "now" if k in self.entries else "new"
+
+    def get(self, snapshot: Path, step: int, episodes: int, seed: int, det: bool, run):
+        """The measurement's (mean, std): from the file, or `run()` and recorded."""
+        key = self.key(snapshot, step, episodes, seed, det)
+        if key not in self.entries:
+            self.entries[key] = list(run())
+            write_json(
+                self.path,
+                {"env_id": self.env.env_id, "versions": self.versions, "entries": self.entries},
+            )
+        mean, std = self.entries[key]
+        return mean, std
+
+
 def select_policies(
     env: EnvInfo,
     work: Path,
@@ -162,16 +203,27 @@ def select_policies(
     def snap(step: int) -> Path:
         return work / "snapshots" / f"{step:08d}.safetensors"
 
-    count = [0]
+    count = [0, 0]  # measured now, read from an earlier run's measurements.json
+    done = Measurements(work, env)
 
-    def tell(what: str, step: int) -> None:
-        count[0] += 1
+    def tell(what: str, step: int, cached: bool) -> None:
+        count[cached] += 1
         if progress is not None:
-            progress(f"{count[0]} snapshots measured ({what}: step {step})")
+            earlier = f", {count[1]} from an earlier run" if count[1] else ""
+            progress(f"{count[0]} snapshots measured{earlier} ({what}: step {step})")
 
-    def measure(step: int, what: str) -> tuple[float, float]:
-        m = evaluate_actor(load_actor(snap(step)), env, episodes, seed=20_000 + step)
-        tell(what, step)
+    def measure(step: int, what: str, deterministic: bool = False) -> tuple[float, float]:
+        seed = (30_000 if deterministic else 20_000) + step
+
+        def run():
+            return evaluate_actor(
+                load_actor(snap(step)), env, episodes, seed=seed, deterministic=deterministic
+            )
+
+        seen = done.status(snap(step), step, episodes, seed, deterministic)
+        m = done.get(snap(step), step, episodes, seed, deterministic, run)
+        if seen != "now":  # a measurement this run already made is not told again
+            tell(what, step, seen == "earlier")
         return m
 
     evals = [e for e in evals if snap(e[0]).is_file()]
@@ -295,7 +347,7 @@ def select_policies(
             card["retrain"] += " --medium-only"
     card["replay"] = {"file": "replay.hdf5", "transitions": medium_step}
     if conservative and not medium_only:
-        card.update(_conservative(env, evals, expert_step, snap, episodes, out, tell))
+        card.update(_conservative(env, evals, expert_step, snap, episodes, out, measure))
     files = [*POLICY_FILES, *(f"{lv}.safetensors" for lv in CONSERVATIVE if lv in card)]
     if medium_only:
         files.remove("expert.safetensors")
@@ -352,18 +404,13 @@ def _ship(
     }
 
 
-def _conservative(env, evals, expert_step, snap, episodes, out, tell) -> dict[str, Any]:
+def _conservative(env, evals, expert_step, snap, episodes, out, measure) -> dict[str, Any]:
     """NeoRL-style levels: for each fraction f of the expert's deterministic return, the
     snapshot (up to the expert's) whose deterministic return over `episodes` fresh episodes
     is closest to f × it. Candidates are preselected by their training evaluation."""
-    from dtbench.behavior.recipe import evaluate_actor
 
     def det(step: int, what: str) -> tuple[float, float]:
-        m = evaluate_actor(
-            load_actor(snap(step)), env, episodes, seed=30_000 + step, deterministic=True
-        )
-        tell(what, step)
-        return m
+        return measure(step, what, deterministic=True)
 
     best, _ = det(expert_step, "expert, deterministic")
     cache: dict[int, tuple[float, float]] = {}
