@@ -53,6 +53,13 @@ def test_the_budget_is_where_nothing_moves_any_more():
     assert decide(lambda s: min(s, 6000) / 100, lambda s: 40.0) == 6000
 
 
+def test_a_quiet_step_before_a_move_is_not_the_budget():
+    # flat 3k → 6k, a step up at 12k, flat to 24k: the estimates stop moving only at 12k
+    assert decide(lambda s: 90.0 if s >= 12000 else 70.0, lambda s: 40.0) == 12000
+    # a collapse at 12k moves twice: no budget below the largest, however quiet 3k → 6k
+    assert decide(lambda s: 30.0 if s == 12000 else 70.0, lambda s: 40.0) is None
+
+
 def test_a_score_still_rising_at_the_largest_budget_gives_none():
     assert decide(lambda s: s / 300, lambda s: 40.0) is None  # 10, 20, 40, 80
 

@@ -6,8 +6,9 @@ Reads REPORT/tables/{scores,boundaries}.csv of the `seed-study-v2-budget` study,
 cells are each run's final weights (label "dt K=20") and its kept checkpoints ("dt K=20
 (weights=step 3000)", ...). Prints, per model and dataset, the headline score (at the DT
 paper's target) and g* with their 95% intervals at every budget, then the rule of README.md:
-the budget is the smallest at which neither moves any more — for every model and dataset
-the next budget's interval contains this budget's estimate, for the score and for g* (two
+the budget is the smallest at which neither moves any more — from it on, for every model
+and dataset, each next budget's interval contains this budget's estimate, for the score and
+for g* (a quiet step followed by a move does not count; two
 budgets without a boundary agree on g*; a boundary at one and not the other is a move). If
 no budget below the largest qualifies, the largest is not shown to be enough, and that is
 what is printed.
@@ -83,6 +84,7 @@ def decide(rows: pd.DataFrame) -> tuple[int | None, list[str]]:
                 moves.append(f"{ds} {model}: {' and '.join(what)}")
         if moves:
             lines.append(f"{s:,} → {nxt:,}: moves ({'; '.join(moves)})")
+            budget = None  # a move after a quiet step: the estimates had not stopped moving
         else:
             lines.append(f"{s:,} → {nxt:,}: nothing moves")
             if budget is None:
