@@ -343,6 +343,31 @@ def test_a_model_table_runs_at_its_own_seeds(tmp_path):
     assert len({c.name for c in s.cells}) == len(s.cells)
 
 
+def test_a_model_table_runs_on_its_own_datasets(tmp_path):
+    """`datasets` limits one configuration to some of the grid's datasets (a context
+    ablation on two of nine); a dataset no cell uses is not collected; a name outside the
+    grid is refused."""
+    p = tmp_path / "s.toml"
+    grid = "[grid]\nenvs=['hopper', 'walker2d']\nlevels=['random', 'medium']\nseeds=[0]\n"
+    p.write_text(
+        grid + "models=['dt', {model='dt', context=5, match_targets=20, seeds=[0, 1], "
+        "datasets=['hopper-medium', 'walker2d-random']}]"
+    )
+    s = load_study(str(p))
+    k5 = sorted((c.dataset, c.seed) for c in s.cells if c.context == 5)
+    assert k5 == [("hopper-medium", 0), ("hopper-medium", 1)] + [
+        ("walker2d-random", 0),
+        ("walker2d-random", 1),
+    ]
+    assert len(s.cells) == 4 + 4 and len(s.datasets) == 4
+    p.write_text(grid + "models=[{model='bc', datasets=['walker2d-medium']}]")
+    assert load_study(str(p)).datasets == [("walker2d", "medium")]
+    for bad in ("['hopper-expert']", "[]", "'hopper-medium'"):
+        p.write_text(grid + f"models=[{{model='bc', datasets={bad}}}]")
+        with pytest.raises(UserError, match="datasets must be a non-empty list of the grid's"):
+            load_study(str(p))
+
+
 def test_cells_run_seed_major():
     from dtbench.study.runner import select_cells
 

@@ -198,10 +198,13 @@ def load_study(name_or_path: str) -> Study:
     # a model given as a name runs at every context × variant; a model given as a table
     # ({model = "dt", context = 1, residual = "gated"}) is one configuration of its own, at
     # the grid's seeds or its own (seeds = [0, 1, 2]: an ablation at fewer seeds)
-    configs: list[tuple[str, int | None, tuple, list[int]]] = []
+    # and on the grid's datasets or some of them (datasets = ["hopper-medium-replay"])
+    grid_datasets = [f"{e}-{lv}" for e in envs for lv in levels]
+    configs: list[tuple[str, int | None, tuple, list[int], list[str]]] = []
     for m in models:
         if isinstance(m, dict):
-            rest = {k: v for k, v in m.items() if k not in ("model", "context", "seeds")}
+            own_keys = ("model", "context", "seeds", "datasets")
+            rest = {k: v for k, v in m.items() if k not in own_keys}
             parse_overrides([f"{k}={rest[k]}" for k in rest])
             own = m.get("seeds", seeds)
             if not isinstance(own, list) or not own or not all(_seed(s) for s in own):
@@ -209,19 +212,33 @@ def load_study(name_or_path: str) -> Study:
                     f"{src}: model {m['model']}: seeds must be a non-empty list of "
                     f"non-negative integers, got {own!r}"
                 )
-            configs.append((m["model"], m.get("context"), tuple(sorted(rest.items())), own))
+            where = m.get("datasets", grid_datasets)
+            bad = [d for d in where if d not in grid_datasets] if isinstance(where, list) else 0
+            if not isinstance(where, list) or not where or bad:
+                raise UserError(
+                    f"{src}: model {m['model']}: datasets must be a non-empty list of the "
+                    f"grid's datasets ({', '.join(grid_datasets)}), got {bad or where!r}"
+                )
+            rest_items = tuple(sorted(rest.items()))
+            configs.append((m["model"], m.get("context"), rest_items, own, where))
         else:
-            configs += [(m, k, v, seeds) for k in contexts for v in variants]
+            configs += [(m, k, v, seeds, grid_datasets) for k in contexts for v in variants]
     cells = [
         Cell(e, lv, m, k, v, s)
-        for e, lv, (m, k, v, own) in itertools.product(envs, levels, configs)
+        for e, lv, (m, k, v, own, where) in itertools.product(envs, levels, configs)
+        if f"{e}-{lv}" in where
         for s in own
     ]
     study = Study(
         name=str(doc.get("name", path.stem)),
         description=str(doc.get("description", "")),
         cells=cells,
-        datasets=[(e, lv) for e in envs for lv in levels],
+        datasets=[
+            (e, lv)
+            for e in envs
+            for lv in levels
+            if any(c.env == e and c.level == lv for c in cells)
+        ],
         transitions=data.get("transitions"),
         data_seed=_int(src, "data", data, "seed", 0),
         policies=str(data.get("policies", DEFAULT_SET)),
