@@ -98,7 +98,9 @@ def _ci(x, lo, hi, nd=1) -> str:
     return f"{x:.{nd}f}" + ("" if pd.isna(lo) else f" [{lo:.{nd}f}, {hi:.{nd}f}]")
 
 
-def figure(rows: pd.DataFrame, out: Path) -> None:
+def figure(rows: pd.DataFrame, out: Path, x: str = "steps", xlabel: str = "training steps"):
+    """Score (top) and g* (bottom) with their intervals against `x`, a panel per dataset and
+    a line per model."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -114,7 +116,7 @@ def figure(rows: pd.DataFrame, out: Path) -> None:
                 ax = axes[i, j]
                 yv = g[y].astype(float)
                 ax.errorbar(
-                    g.steps,
+                    g[x],
                     yv,
                     yerr=[yv - g[lo].astype(float), g[hi].astype(float) - yv],
                     marker="o",
@@ -122,7 +124,7 @@ def figure(rows: pd.DataFrame, out: Path) -> None:
                     label=model,
                 )
                 ax.set_xscale("log", base=2)
-                ax.set_xlabel("training steps")
+                ax.set_xlabel(xlabel)
                 ax.set_ylabel(f"{name} (normalized)")
                 ax.set_title(f"{ds}: {name}")
         axes[0, j].legend()
