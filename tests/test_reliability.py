@@ -260,6 +260,16 @@ def test_target_specs_are_normalized_unless_marked_raw():
     np.testing.assert_allclose(
         both, sorted([*(env.ref_min + np.array([0, 0.5, 1]) * span), 1800, 3600])
     )
+    # `paper`: each env's own DT-paper targets, so one spec serves a study over envs
+    np.testing.assert_allclose(
+        parse_targets("0:100:3+paper", env, 0, 1), parse_targets("0:100:3+raw:3600,1800", env, 0, 1)
+    )
+    cheetah = get_env("halfcheetah")
+    np.testing.assert_allclose(parse_targets("paper", cheetah, 0, 1), [12000, 6000])
+    with pytest.raises(UserError, match="give normalized scores"):
+        parse_targets("raw:paper", env, 0, 1)
+    with pytest.raises(UserError, match="give normalized scores"):
+        parse_targets("papers", env, 0, 1)
     with pytest.raises(UserError, match="empty part"):
         parse_targets("0:100:3+", env, 0, 1)
     with pytest.raises(UserError, match="raw:0:3600:2"):

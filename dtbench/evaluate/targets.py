@@ -3,8 +3,10 @@
 - `start:stop:count`: `count` normalized scores from start to stop, e.g. `0:120:13`;
 - `a,b,c`: normalized scores, e.g. `50,100`;
 - `raw:...`: the same forms in raw returns, e.g. `raw:3600,1800` or `raw:0:3600:7`;
-- `A+B`: the union of several specs, e.g. `0:120:7+raw:3600,1800` (a grid and the DT
-  paper's targets);
+- `paper`: the DT paper's targets for the env (hopper 3600, 1800; halfcheetah 12000, 6000;
+  walker2d 5000, 2500), raw: one spec for a study over several envs;
+- `A+B`: the union of several specs, e.g. `0:120:7+paper` (a grid and the DT paper's
+  targets);
 - None: the default grid, `DEFAULT_GRID` returns from the dataset's lowest to 1.2× its
   highest episode return, plus its highest return itself and the DT paper's targets for the
   env (the report's declared score points).
@@ -26,11 +28,13 @@ if TYPE_CHECKING:  # the CLI reads HELP from here while building --help: keep im
     from dtbench.envs import EnvInfo
 
 DEFAULT_GRID = 10
+PAPER = "paper"  # the DT paper's targets for the env (EnvInfo.dt_targets)
 NORMALIZED_LIMITS = (-50.0, 250.0)
 _NUM = r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?"
 HELP = (
     "normalized scores (0 = random, 100 = expert): a range start:stop:count like 0:120:13 "
-    "or a list like 50,100; raw returns marked raw:, like raw:3600,1800 "
+    "or a list like 50,100; raw returns marked raw:, like raw:3600,1800; paper: the DT "
+    "paper's targets for the env; unions with +, like 0:120:7+paper "
     "[default: 10 from the dataset's lowest to 1.2× its best return, + the DT paper's targets]"
 )
 
@@ -72,8 +76,9 @@ def check_spec(spec: str | None) -> None:
         return
     if not isinstance(spec, str) or not spec.strip():
         raise UserError("--targets is empty: leave it out for the default grid")
-    for _, body in _parts(spec.strip()):
-        _numbers(spec, body)
+    for raw, body in _parts(spec.strip()):
+        if not (body == PAPER and not raw):
+            _numbers(spec, body)
 
 
 def parse_targets(spec: str | None, env: EnvInfo, data_min: float, data_max: float) -> np.ndarray:
@@ -87,6 +92,9 @@ def parse_targets(spec: str | None, env: EnvInfo, data_min: float, data_max: flo
     check_spec(spec)
     chunks = []
     for raw, body in _parts(spec.strip()):
+        if body == PAPER and not raw:
+            chunks.append(np.array(env.dt_targets, float))
+            continue
         values = _numbers(spec, body)
         chunks.append(values if raw else env.ref_min + values / 100.0 * (env.ref_max - env.ref_min))
     returns = np.concatenate(chunks)
