@@ -357,3 +357,40 @@ def test_claims_script_on_a_real_report(tmp_path):
     for n in ("4", "5", "7", "8", "9", "10"):
         assert rows[n] == "–", (n, rows[n])
     assert "| hopper-medium-replay | " in text and "| 82.7 |" in text
+
+
+def test_every_role_and_context_resolves_on_the_grid_studys_own_cells(tmp_path):
+    """The grid's study file, as the report will label its cells: run.json configs resolved
+    as the study resolves them, beside synthetic sweeps. Every role of claims.py finds its
+    one cell and context.py finds K = 1, 5, 10, 20, 40, so no claim reads "not run" for a
+    label the grid spells another way."""
+    from test_report import synthetic_sweep
+
+    from dtbench.fsutil import write_json
+    from dtbench.report import build
+    from dtbench.study.spec import cell_config, load_study
+
+    study = load_study("seed-study-v2")
+    cells = [c for c in study.cells if c.dataset == "hopper-medium-replay" and c.seed == 0]
+    for c in cells:
+        cfg = cell_config(study, c).to_dict()
+        run = tmp_path / "runs" / c.name
+        sweep = synthetic_sweep(
+            run / "sweep",
+            c.model,
+            0,
+            lambda t: 0.5 * t,
+            level="medium-replay",
+            context=cfg["model"]["context"],
+        )
+        write_json(run / "run.json", {"config": cfg})
+        assert sweep.parent == run
+    r = build([tmp_path / "runs"], n_boot=20, agg_reps=50)
+    labels = set(r.scores.label)
+    assert len(labels) == len(cells) == len(claims.ROLES) + 3
+    found = {role: claims.resolve(labels, role) for role in claims.ROLES}
+    assert None not in found.values() and len(set(found.values())) == len(found), found
+    spec = importlib.util.spec_from_file_location("context_v2", PATH.with_name("context.py"))
+    context = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(context)
+    assert sorted(k for k in map(context.context_of, labels) if k) == [1, 5, 10, 20, 40]
