@@ -25,6 +25,23 @@ import pandas as pd
 STEP = re.compile(r"^(?P<base>.*?) \(weights=step (?P<step>\d+)\)$")
 
 
+def point(r, bounds: pd.DataFrame) -> dict:
+    """A scores.csv row's seeds, score and g* (from the boundaries indexed by dataset and
+    label), with their intervals: one point of a curve."""
+    key = (r.dataset, r.label)
+    g = bounds.loc[key] if key in bounds.index else None
+    return {
+        "seeds": r.seeds,
+        "score": r.score_mean,
+        "score_low": r.score_ci_low,
+        "score_high": r.score_ci_high,
+        "classification": None if g is None else g.classification,
+        "g_star": None if g is None else g.g_star,
+        "g_low": None if g is None else g.g_star_ci_low,
+        "g_high": None if g is None else g.g_star_ci_high,
+    }
+
+
 def budget_rows(scores: pd.DataFrame, bounds: pd.DataFrame, final_step: int) -> pd.DataFrame:
     """One row per (dataset, model label, steps): score and g* with their intervals."""
     b = bounds.set_index(["dataset", "label"])
@@ -32,22 +49,7 @@ def budget_rows(scores: pd.DataFrame, bounds: pd.DataFrame, final_step: int) -> 
     for r in scores.itertuples():
         m = STEP.match(r.label)
         base, step = (m["base"], int(m["step"])) if m else (r.label, final_step)
-        g = b.loc[(r.dataset, r.label)] if (r.dataset, r.label) in b.index else None
-        rows.append(
-            {
-                "dataset": r.dataset,
-                "model": base,
-                "steps": step,
-                "seeds": r.seeds,
-                "score": r.score_mean,
-                "score_low": r.score_ci_low,
-                "score_high": r.score_ci_high,
-                "classification": None if g is None else g.classification,
-                "g_star": None if g is None else g.g_star,
-                "g_low": None if g is None else g.g_star_ci_low,
-                "g_high": None if g is None else g.g_star_ci_high,
-            }
-        )
+        rows.append({"dataset": r.dataset, "model": base, "steps": step, **point(r, b)})
     return pd.DataFrame(rows).sort_values(["dataset", "model", "steps"]).reset_index(drop=True)
 
 
@@ -163,7 +165,8 @@ def main(report: Path, final_step: int = 24_000, fig: Path | None = None) -> str
     return "\n".join(lines)
 
 
-if __name__ == "__main__":
+def cli(main, script: str) -> None:
+    """`script REPORT_DIR [--figure OUT.png]`: print main(REPORT_DIR, fig=OUT.png)."""
     args = sys.argv[1:]
     fig = None
     if "--figure" in args:
@@ -171,5 +174,9 @@ if __name__ == "__main__":
         fig = Path(args[i + 1])
         del args[i : i + 2]
     if len(args) != 1:
-        sys.exit("usage: budget.py REPORT_DIR [--figure OUT.png]")
+        sys.exit(f"usage: {script} REPORT_DIR [--figure OUT.png]")
     print(main(Path(args[0]), fig=fig))
+
+
+if __name__ == "__main__":
+    cli(main, "budget.py")

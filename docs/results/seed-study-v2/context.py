@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import importlib.util
 import re
-import sys
 from pathlib import Path
 
 import pandas as pd
@@ -45,24 +44,15 @@ def context_rows(scores: pd.DataFrame, bounds: pd.DataFrame) -> pd.DataFrame:
     rows = []
     for r in scores.itertuples():
         k = context_of(r.label)
-        if k is None:
-            continue
-        g = b.loc[(r.dataset, r.label)] if (r.dataset, r.label) in b.index else None
-        rows.append(
-            {
-                "dataset": r.dataset,
-                "model": "dt, exposure-matched",
-                "K": k,
-                "seeds": r.seeds,
-                "score": r.score_mean,
-                "score_low": r.score_ci_low,
-                "score_high": r.score_ci_high,
-                "classification": None if g is None else g.classification,
-                "g_star": None if g is None else g.g_star,
-                "g_low": None if g is None else g.g_star_ci_low,
-                "g_high": None if g is None else g.g_star_ci_high,
-            }
-        )
+        if k is not None:
+            rows.append(
+                {
+                    "dataset": r.dataset,
+                    "model": "dt, exposure-matched",
+                    "K": k,
+                    **budget.point(r, b),
+                }
+            )
     cols = ["dataset", "model", "K", "seeds", "score", "score_low", "score_high"]
     cols += ["classification", "g_star", "g_low", "g_high"]
     out = pd.DataFrame(rows, columns=cols)
@@ -99,12 +89,4 @@ def main(report: Path, fig: Path | None = None) -> str:
 
 
 if __name__ == "__main__":
-    args = sys.argv[1:]
-    fig = None
-    if "--figure" in args:
-        i = args.index("--figure")
-        fig = Path(args[i + 1])
-        del args[i : i + 2]
-    if len(args) != 1:
-        sys.exit("usage: context.py REPORT_DIR [--figure OUT.png]")
-    print(main(Path(args[0]), fig=fig))
+    budget.cli(main, "context.py")
