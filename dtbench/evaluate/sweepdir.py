@@ -86,7 +86,8 @@ def _markdown(s: Sweep) -> str:
     lines = [
         f"# RTG sweep: {p['model']} (K={p['context']}) on {p['env_id']} {p['dataset_level']}",
         "",
-        f"- run: `{p['run']}` ({p['checkpoint']} weights, {p['train_steps']} steps, "
+        # the run's name: the page stays true when the folder moves (sweep.json keeps the path)
+        f"- run: `{Path(p['run']).name}` ({p['checkpoint']} weights, {p['train_steps']} steps, "
         f"train seed {p['train_seed']})",
         f"- protocol: {p['episodes_per_target']} episodes per target, reset seeds "
         f"{p['reset_seeds']}; {p['precision']} on {p['device']}",
