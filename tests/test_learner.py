@@ -86,6 +86,25 @@ def test_exported_actor_is_the_trained_policy():
     assert (det[0, 0, 3:] == 0).all()
 
 
+def test_batches_come_from_the_last_buffer_size_transitions():
+    """SB3's FIFO replay: past buffer_size, batches draw only the newest transitions (the
+    arrays keep all); below it, the draws are the whole buffer's, as before the window."""
+    small = replace(TINY, buffer_size=50, batch_size=4000)
+    group = LearnerGroup([HOPPER, CHEETAH], small, bf16=False, capacity=500)
+    _fill(group, 0, HOPPER, 400, 1)
+    _fill(group, 1, CHEETAH, 30, 2)
+    group.buf["rewards"][0, :400] = np.arange(400)
+    group.buf["rewards"][1, :30] = np.arange(30)
+    _, _, rew, _, _ = group._batch()
+    assert rew[0].min() == 350 and rew[0].max() == 399  # the last 50 of 400, all of them hit
+    assert rew[1].min() == 0 and rew[1].max() == 29  # 30 stored, fewer than the window
+    wide = LearnerGroup([HOPPER], replace(small, buffer_size=10_000), bf16=False, capacity=500)
+    _fill(wide, 0, HOPPER, 400, 1)
+    narrow = LearnerGroup([HOPPER], replace(small, buffer_size=400), bf16=False, capacity=500)
+    _fill(narrow, 0, HOPPER, 400, 1)
+    torch.testing.assert_close(wide._batch()[0], narrow._batch()[0])  # window = size: same
+
+
 def test_runs_reproduce_and_resume_from_checkpoints(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     train_group([HOPPER], [a], replace(TINY, total_steps=200), bf16=False)

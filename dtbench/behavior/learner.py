@@ -259,9 +259,15 @@ class LearnerGroup:
         self.size += 1
 
     def _batch(self):
-        b = self.recipe.batch_size
+        """A batch per learner, uniform over its last `buffer_size` transitions (SB3's FIFO
+        replay buffer; the arrays keep every transition, which medium-replay is cut from)."""
+        b, cap = self.recipe.batch_size, self.recipe.buffer_size
+        lows = [max(0, int(n) - cap) for n in self.size]
         idx = np.stack(
-            [(g.random(b) * n).astype(np.int64) for g, n in zip(self.rngs, self.size, strict=True)]
+            [
+                lo + (g.random(b) * (n - lo)).astype(np.int64)
+                for g, n, lo in zip(self.rngs, self.size, lows, strict=True)
+            ]
         )
         ar = np.arange(self.L)[:, None]
 

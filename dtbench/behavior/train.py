@@ -111,8 +111,16 @@ def train_group(
         state["group"] = [e.name for e in envs]
         # each (re)start, with its group and precision: a run resumed at the same steps
         # with the same groups reproduces
+        # replay_window: batches drawn from the last buffer_size transitions; segments
+        # without it (before 2026-12-15) drew from every transition stored
         state.setdefault("segments", []).append(
-            {"from_step": start, "group": state["group"], "bf16": bf16, "started_at": utc_now()}
+            {
+                "from_step": start,
+                "group": state["group"],
+                "bf16": bf16,
+                "replay_window": recipe.buffer_size,
+                "started_at": utc_now(),
+            }
         )
         if start:
             group.load_slices(k, torch.load(work / "checkpoint.pt", weights_only=True))
