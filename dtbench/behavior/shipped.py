@@ -139,22 +139,19 @@ class Measurements:
     def key(snapshot: Path, step: int, episodes: int, seed: int, det: bool) -> str:
         return f"{step}|{file_sha256(snapshot)}|{episodes}|{seed}|{'det' if det else 'sampled'}"
 
-    def status(self, *what) -> str:
-        """'new' (not measured yet), 'earlier' (by an earlier run) or 'now' (by this one)."""
-        k = self.key(*what)
-        return "earlier" if k in self.earlier else "now" if k in self.entries else "new"
-
     def get(self, snapshot: Path, step: int, episodes: int, seed: int, det: bool, run):
-        """The measurement's (mean, std): from the file, or `run()` and recorded."""
+        """The measurement's (mean, std) and where it came from: 'earlier' (an earlier run's
+        record), 'now' (this run measured it already) or 'new' (`run()`, then recorded)."""
         key = self.key(snapshot, step, episodes, seed, det)
-        if key not in self.entries:
+        seen = "earlier" if key in self.earlier else "now" if key in self.entries else "new"
+        if seen == "new":
             self.entries[key] = list(run())
             write_json(
                 self.path,
                 {"env_id": self.env.env_id, "versions": self.versions, "entries": self.entries},
             )
         mean, std = self.entries[key]
-        return mean, std
+        return (mean, std), seen
 
 
 def select_policies(
@@ -220,8 +217,7 @@ def select_policies(
                 load_actor(snap(step)), env, episodes, seed=seed, deterministic=deterministic
             )
 
-        seen = done.status(snap(step), step, episodes, seed, deterministic)
-        m = done.get(snap(step), step, episodes, seed, deterministic, run)
+        m, seen = done.get(snap(step), step, episodes, seed, deterministic, run)
         if seen != "now":  # a measurement this run already made is not told again
             tell(what, step, seen == "earlier")
         return m
