@@ -8,6 +8,9 @@ import sys
 from importlib import metadata
 
 _PACKAGES = ("torch", "gymnasium", "mujoco", "h5py", "numpy", "minari")
+# the packages that decide what an env step or a policy's action gives: a replay, a
+# measured return or a learner's trajectory is exact only under the same versions of these
+SIMULATION_PACKAGES = ("gymnasium", "mujoco", "numpy", "torch")
 
 
 def package_versions() -> dict[str, str]:
@@ -21,6 +24,11 @@ def package_versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             out[name] = "not installed"
     return out
+
+
+def simulation_versions() -> dict[str, str]:
+    v = package_versions()
+    return {k: v[k] for k in SIMULATION_PACKAGES}
 
 
 def command_line() -> str:

@@ -16,6 +16,7 @@ from dtbench.behavior.shipped import select_policies
 from dtbench.behavior.train import read_replay, train_group
 from dtbench.data.format import Trajectories, load
 from dtbench.envs import get_env
+from dtbench.provenance import package_versions
 
 HOPPER, CHEETAH = get_env("hopper"), get_env("halfcheetah")
 TINY = SACRecipe(
@@ -294,9 +295,16 @@ def test_a_packed_learner_unpacks_to_the_same_replay_and_resumes_bit_for_bit(
         acts = z["actions"].copy()
     acts[5] += 0.01
     np.savez(packed / "actions.npz", actions=acts)
-    with pytest.raises(UserError, match="re-simulating"):
+    with pytest.raises(UserError, match="re-simulating.*another MuJoCo"):
         unpack(packed, tmp_path / "other")
     assert not (tmp_path / "other").exists()
+    # trained under another simulator: the error says which versions differ
+    state = json.loads((packed / "state.json").read_text())
+    assert state["segments"][-1]["versions"]["mujoco"] == package_versions()["mujoco"]
+    state["segments"][-1]["versions"]["mujoco"] = "0.0.1"
+    (packed / "state.json").write_text(json.dumps(state))
+    with pytest.raises(UserError, match=r"trained under mujoco 0\.0\.1; this is mujoco "):
+        unpack(packed, tmp_path / "other")
     with pytest.raises(UserError, match="already holds"):
         unpack(tmp_path / "packed" / "hopper-seed0", fresh[0])
     # the commands: pack into a folder, unpack into $DTBENCH_HOME

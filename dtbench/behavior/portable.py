@@ -28,6 +28,7 @@ from dtbench.data.format import TRANSITION_KEYS
 from dtbench.envs import EnvInfo, get_env, make_env
 from dtbench.errors import UserError
 from dtbench.fsutil import atomic_path, read_json, save_npz, write_json
+from dtbench.provenance import simulation_versions
 
 PACKED = "packed.json"
 KEEP = ("checkpoint.pt", "state.json", "evals.csv")
@@ -125,6 +126,19 @@ def resimulate(env: EnvInfo, actions: np.ndarray, segments: list[int], seed: int
     return out
 
 
+def _versions_hint(packed: Path) -> str:
+    """Which simulation packages differ from those the learner last trained under."""
+    state = read_json(packed / "state.json")
+    segments = state.get("segments") or [{}]
+    then = segments[-1].get("versions") or state.get("package_versions", {})
+    now = simulation_versions()
+    diff = [k for k in now if k in then and then[k] != now[k]]
+    if not diff:
+        return "another MuJoCo or Gymnasium build?"
+    was, this = (", ".join(f"{k} {v[k]}" for k in diff) for v in (then, now))
+    return f"it trained under {was}; this is {this}"
+
+
 def unpack(packed: Path, work: Path) -> dict[str, Any]:
     """Rebuild a learner directory from its packed state; refuse a rebuild that differs."""
     packed, work = Path(packed), Path(work)
@@ -143,7 +157,7 @@ def unpack(packed: Path, work: Path) -> dict[str, Any]:
     if bad:
         raise UserError(
             f"{packed}: re-simulating the actions gives other {', '.join(bad)} than the "
-            "learner stored (another MuJoCo or Gymnasium build?): cannot resume exactly"
+            f"learner stored ({_versions_hint(packed)}): cannot resume exactly"
         )
     with atomic_path(work) as tmp:
         tmp.mkdir(parents=True)

@@ -26,7 +26,7 @@ from dtbench.envs import EnvInfo
 from dtbench.errors import UserError
 from dtbench.fsutil import file_sha256, read_json, write_json
 from dtbench.paths import policy_set_dir
-from dtbench.provenance import package_versions, utc_now
+from dtbench.provenance import simulation_versions, utc_now
 
 RULES = {"d4rl-match": "d4rl-match", "v1": "v1"}
 MEDIUM_BAND = (1 / 3, 1 / 2)  # v1: of the expert's return (docs/behavior.md)
@@ -128,8 +128,7 @@ class Measurements:
 
     def __init__(self, work: Path, env: EnvInfo):
         self.path, self.env = Path(work) / self.NAME, env
-        v = package_versions()
-        self.versions = {k: v.get(k) for k in ("gymnasium", "mujoco", "numpy", "torch")}
+        self.versions = simulation_versions()
         old = read_json(self.path) if self.path.is_file() else {}
         same = old.get("env_id") == env.env_id and old.get("versions") == self.versions
         self.entries: dict[str, list[float]] = dict(old.get("entries", {})) if same else {}

@@ -23,7 +23,7 @@ from dtbench.data.format import TRANSITION_KEYS
 from dtbench.envs import EnvInfo, make_env
 from dtbench.errors import UserError
 from dtbench.fsutil import read_json, save_torch, write_json
-from dtbench.provenance import package_versions, utc_now
+from dtbench.provenance import package_versions, simulation_versions, utc_now
 
 
 def read_replay(work: Path, until_step: int) -> dict[str, np.ndarray]:
@@ -119,6 +119,7 @@ def train_group(
                 "group": state["group"],
                 "bf16": bf16,
                 "replay_window": recipe.buffer_size,
+                "versions": simulation_versions(),
                 "started_at": utc_now(),
             }
         )
