@@ -79,3 +79,17 @@ def test_the_script_prints_the_table_and_the_verdict(tmp_path):
     assert "| hopper-medium-replay | dt K=20 | 3,000 | 3 | 10.0 [7.0, 13.0] | saturates |" in text
     assert "**Budget: not shown.**" in text and "12,000 → 24,000: moves" in text
     assert (tmp_path / "budget.png").stat().st_size > 10_000
+
+
+def test_the_scripts_refuse_a_folder_that_is_no_report_in_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    for script in ("budget.py", "context.py", "claims.py"):
+        r = subprocess.run(
+            [sys.executable, str(PATH.with_name(script)), str(tmp_path)],
+            capture_output=True,
+            text=True,
+        )
+        assert r.returncode == 2 and r.stdout == "", (script, r.stderr)
+        assert r.stderr.strip().count("\n") == 0 and "is not a dtbench report" in r.stderr

@@ -175,7 +175,16 @@ def cli(main, script: str) -> None:
         del args[i : i + 2]
     if len(args) != 1:
         sys.exit(f"usage: {script} REPORT_DIR [--figure OUT.png]")
+    report_dir(args[0], script)
     print(main(Path(args[0]), fig=fig))
+
+
+def report_dir(path: str, script: str) -> Path:
+    """`path` as a dtbench report directory; exit 2 with one line if it is not one."""
+    if not (Path(path) / "tables" / "scores.csv").is_file():
+        print(f"{script}: {path} is not a dtbench report (no tables/scores.csv)", file=sys.stderr)
+        sys.exit(2)
+    return Path(path)
 
 
 if __name__ == "__main__":

@@ -476,4 +476,7 @@ def main(report: Path) -> str:
 if __name__ == "__main__":
     if len(sys.argv) != 2:
         sys.exit("usage: claims.py REPORT_DIR")
+    if not (Path(sys.argv[1]) / "tables" / "comparisons.csv").is_file():
+        print(f"claims.py: {sys.argv[1]} is not a dtbench report (no tables/)", file=sys.stderr)
+        sys.exit(2)
     print(main(Path(sys.argv[1])))
