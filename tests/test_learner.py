@@ -361,6 +361,15 @@ def test_medium_only_select_ships_medium_first_and_the_full_select_keeps_it(tmp_
         build_dataset(HOPPER, "expert", 50).attrs["expert_policy_return"]
         == (full["expert"]["return_mean"])
     )
+    # selecting again (say after longer training) keeps the shipped medium and its replay
+    replay = (out / "replay.hdf5").read_bytes()
+    again = shipped.select_policies(HOPPER, work, out, episodes=2, rule="d4rl-match")
+    assert again["medium"] == full["medium"] and (out / "replay.hdf5").read_bytes() == replay
+    assert again["medium_selected_at"] == card["selected_at"]
+    # ... but a card from another learner (another seed) is replaced, its medium selected anew
+    (out / "card.json").write_text(json.dumps({**again, "seed": 7}))
+    other = shipped.select_policies(HOPPER, work, out, episodes=2, rule="d4rl-match")
+    assert other["seed"] == 0 and other["medium"]["step"] > step  # the old one's snapshot is gone
 
 
 def _hand_set_learner(tmp_path, monkeypatch):
@@ -468,11 +477,45 @@ def test_select_resumes_from_the_measurements_it_recorded(tmp_path, monkeypatch)
     shipped.select_policies(HOPPER, work, tmp_path / "d", **args)
     assert sorted(calls) == [(150, False), (150, True)]  # its medium and deterministic runs
     del calls[:]
-    real = shipped.package_versions
+    real = shipped.simulation_versions
 
     def other():
         return {**real(), "mujoco": "0.0"}
 
-    monkeypatch.setattr(shipped, "package_versions", other)
+    monkeypatch.setattr(shipped, "simulation_versions", other)
     shipped.select_policies(HOPPER, work, tmp_path / "e", **args)
     assert len(calls) == n
+
+
+def test_the_retrain_command_follows_the_segments_and_names_an_old_replay_window():
+    """A member that went on alone from its group's checkpoint is retrained the same way:
+    the group to the split, then alone; segments from before the replay-window fix that ran
+    past buffer_size are named, since today's learner would train them differently."""
+    from dtbench.behavior.shipped import _retrain_caveat, _retrain_command
+
+    recipe = {"seed": 0, "eval_every": 2500, "buffer_size": 1000}
+    group = {"group": ["halfcheetah", "walker2d"], "bf16": True}
+    alone = {"group": ["halfcheetah"], "bf16": True}
+    state = {
+        "recipe": recipe,
+        "group": ["halfcheetah"],
+        "bf16": True,
+        "steps_done": 3000,
+        "segments": [
+            {"from_step": 0, **group},
+            {"from_step": 400, **group},
+            {"from_step": 800, **alone},
+            {"from_step": 2000, **alone, "replay_window": 1000},
+        ],
+    }
+    cmd = _retrain_command(CHEETAH, state, "d4rl-match")
+    assert cmd == (
+        "dtbench behavior train halfcheetah walker2d --seed 0 --precision bf16 --eval-every "
+        "2500 --steps 800 && dtbench behavior train halfcheetah --seed 0 --precision bf16 "
+        "--eval-every 2500 --steps 3000 && dtbench behavior select halfcheetah --rule d4rl-match"
+    )
+    assert _retrain_caveat(state).startswith("steps 1,000–2,000 drew their batches from every")
+    # a learner that never ran past its window without the fix: no caveat
+    assert _retrain_caveat({**state, "steps_done": 900, "segments": state["segments"][:3]}) is None
+    fixed = [{**s, "replay_window": 1000} for s in state["segments"]]
+    assert _retrain_caveat({**state, "segments": fixed}) is None

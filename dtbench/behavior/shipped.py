@@ -176,7 +176,8 @@ def select_policies(
 
     Only snapshots present are considered (a packed learner keeps some: portable.py).
     `medium_only` (d4rl-match): the medium and its replay now, the expert when the learner
-    reaches the floor; a later full selection into the same folder keeps that medium.
+    reaches the floor; a later full selection into the same folder keeps that medium, and so
+    does a d4rl-match selection again into a complete card from the same learner.
     `progress` is told, after each snapshot measured, what has been measured so far (the
     conservative levels alone can measure hundreds: about an hour of one core).
     """
@@ -225,7 +226,7 @@ def select_policies(
     if not evals:
         raise UserError(f"{work} holds no snapshots to select from")
     out = Path(out) if out else env_dir(env, rule)
-    kept = None if medium_only else _pending_card(out, env, state)
+    kept = None if medium_only else _kept_card(out, env, state, rule)
     top = sorted(evals, key=lambda e: -e[1])[:CANDIDATES]
     measured = {step: measure(step, "expert") for step, _ in top} if not medium_only else {}
     if medium_only:
@@ -253,7 +254,7 @@ def select_policies(
                 f"{out}: its medium (step {kept['medium']['step']}) is not before the expert "
                 f"found (step {expert_step})"
             )
-        evals_for_medium = []  # the medium is the pending card's
+        evals_for_medium = []  # the medium is the kept card's
     else:
         evals_for_medium = sorted(evals)
     for step, ret in evals_for_medium:
@@ -297,6 +298,7 @@ def select_policies(
         "policy_set": rule,
         "selection": _selection_text(rule, env, episodes, lo, hi),
         "retrain": _retrain_command(env, state, rule),
+        **({"retrain_note": note} if (note := _retrain_caveat(state)) else {}),
         "training_evaluations": [{"step": step, "return_mean": ret} for step, ret in sorted(evals)],
         "selected_at": utc_now(),
     }
@@ -319,13 +321,13 @@ def select_policies(
             episodes,
             expert_ret,
         )
-    if kept is not None:  # the pending card's medium and replay stand; its fraction updates
+    if kept is not None:  # the kept card's medium and replay stand; its fraction updates
         medium_step = kept["medium"]["step"]
         card["medium"] = {
             **kept["medium"],
             "fraction_of_expert": kept["medium"]["return_mean"] / expert_ret,
         }
-        card["medium_selected_at"] = kept.get("selected_at")
+        card["medium_selected_at"] = kept.get("medium_selected_at") or kept.get("selected_at")
     else:
         card["medium"] = _ship(
             env,
@@ -351,16 +353,21 @@ def select_policies(
     return card
 
 
-def _pending_card(out: Path, env: EnvInfo, state: dict) -> dict | None:
-    """The medium-only card in `out` from this learner, if there is one."""
+def _kept_card(out: Path, env: EnvInfo, state: dict, rule: str) -> dict | None:
+    """The card in `out` whose medium and replay a d4rl-match selection keeps: a medium-only
+    card from this learner, or a complete one from it (selecting again, e.g. after longer
+    training, must not change the shipped medium and medium-replay data; a packed learner
+    may not even hold the medium's snapshot any more). None: the medium is selected."""
     path = out / "card.json"
-    if not path.is_file():
+    if rule != "d4rl-match" or not path.is_file():
         return None
     card = read_json(path)
-    if card.get("expert") is not None or PENDING not in card:
-        return None
-    if card["env_id"] != env.env_id or card["seed"] != state["recipe"]["seed"]:
-        raise UserError(f"{path} is a medium-only card from another learner")
+    ours = card["env_id"] == env.env_id and card["seed"] == state["recipe"]["seed"]
+    if card.get("expert") is None and PENDING in card:
+        if not ours:
+            raise UserError(f"{path} is a medium-only card from another learner")
+    elif not ours or card.get("policy_set") != rule:
+        return None  # another learner's selection: replaced
     check_files(out, card, ("medium.safetensors", "replay.hdf5"))
     return card
 
@@ -450,20 +457,51 @@ def _selection_text(rule: str, env: EnvInfo, episodes: int, lo: float, hi: float
 
 
 def _retrain_command(env: EnvInfo, state: dict, rule: str = "v1") -> str:
+    """The commands that train this learner again: one `behavior train` for each stretch of
+    segments with the same group and precision (a member goes on alone from a group's
+    checkpoint), then the selection."""
     seed = state["recipe"]["seed"]
-    group = state.get("group")
-    if group is None:  # an SB3 learner
-        train = f"dtbench behavior train {env.name} --learner sb3 --seed {seed}"
-    else:
-        first = state.get("segments", [{}])[0]
-        group = first.get("group", group)
-        precision = "bf16" if first.get("bf16", state.get("bf16")) else "fp32"
-        train = f"dtbench behavior train {' '.join(group)} --seed {seed} --precision {precision}"
     every = state["recipe"].get("eval_every", 10_000)
-    if every != 10_000:
-        train += f" --eval-every {every}"
+    flags = f" --eval-every {every}" if every != 10_000 else ""
+    if state.get("group") is None:  # an SB3 learner
+        runs = [(f"{env.name} --learner sb3 --seed {seed}", state["steps_done"])]
+    else:
+        segments = state.get("segments") or [{"from_step": 0}]
+        runs = []
+        for seg in segments:
+            group = " ".join(seg.get("group", state["group"]))
+            precision = "bf16" if seg.get("bf16", state.get("bf16")) else "fp32"
+            how = f"{group} --seed {seed} --precision {precision}"
+            if runs and runs[-1][0] == how:
+                continue
+            if runs:
+                runs[-1] = (runs[-1][0], seg["from_step"])
+            runs.append((how, None))
+        runs[-1] = (runs[-1][0], state["steps_done"])
+    cmd = " && ".join(f"dtbench behavior train {how}{flags} --steps {n}" for how, n in runs)
+    cmd += f" && dtbench behavior select {env.name} --rule {rule}"
+    return cmd
+
+
+def _retrain_caveat(state: dict) -> str | None:
+    """Why `_retrain_command` gives a learner of the same recipe but not this one, if it
+    does: segments recorded before the learner drew its batches from the last `buffer_size`
+    transitions (no `replay_window`) that ran past that many steps drew from all of them."""
+    window = state["recipe"].get("buffer_size")
+    segments = state.get("segments", [])
+    bounds = [int(s["from_step"]) for s in segments] + [int(state["steps_done"])]
+    old = [
+        (a, b)
+        for seg, a, b in zip(segments, bounds, bounds[1:], strict=False)
+        if "replay_window" not in seg and window and b > window
+    ]
+    if not old:
+        return None
+    a, b = max(old[0][0], window), old[-1][1]
     return (
-        f"{train} --steps {state['steps_done']} && dtbench behavior select {env.name} --rule {rule}"
+        f"steps {a:,}–{b:,} drew their batches from every stored transition, not the last "
+        f"{window:,} (dtbench before its replay-window fix): the retrain commands train a "
+        "learner of the same recipe, not this one"
     )
 
 
