@@ -93,3 +93,21 @@ def test_the_scripts_refuse_a_folder_that_is_no_report_in_one_line(tmp_path):
         )
         assert r.returncode == 2 and r.stdout == "", (script, r.stderr)
         assert r.stderr.strip().count("\n") == 0 and "is not a dtbench report" in r.stderr
+
+
+def test_the_grid_cost_counts_every_cell_and_grows_with_the_budget():
+    spec = importlib.util.spec_from_file_location("cost_v2", PATH.with_name("cost.py"))
+    cost = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cost)
+    from dtbench.study.spec import load_study
+
+    n = len(load_study("seed-study-v2").cells)
+    rows = [
+        r
+        for r in cost.main([6000, 12000]).splitlines()
+        if r.startswith("| 6,000") or r.startswith("| 12,000")
+    ]
+    (c6, h6), (c12, h12) = ([int(r.split("|")[2]), float(r.split("|")[3])] for r in rows)
+    assert c6 == c12 == n and h6 < h12 < 2 * h6  # training doubles, sweeps do not
+    r, per = cost.rates()
+    assert r["ddt"] > r["dt"] > r["gated"] and per > 0  # measured: DDT is the cheaper
