@@ -115,7 +115,7 @@ def test_run_directory_holds_everything(tmp_path, hopper_random):
     assert TrainConfig.from_dict(meta["config"]) == cfg  # config round trip
     assert json.loads(json.dumps(cfg.to_dict())) == meta["config"]
     assert meta["status"] == "finished" and meta["steps_done"] == 20
-    assert meta["dataset"]["fingerprint"].startswith("sha256:")
+    assert meta["dataset"]["fingerprint"].startswith("content:")
     assert len(meta["state_mean"]) == 11 and meta["rtg_scale"] == 1000.0
     assert "torch" in meta["package_versions"]
     rows = list(csv.DictReader((run / "metrics.csv").read_text().splitlines()))
@@ -261,6 +261,40 @@ def test_resume_refuses_a_different_dataset(tmp_path, hopper_random):
 
     with pytest.raises(UserError, match="fingerprint differs"):
         resume_run(tmp_path / "run", other)
+
+
+def test_the_same_data_collected_again_is_the_same_dataset(tmp_path):
+    """A dataset's fingerprint is its content: collected again (another time in its
+    attributes, another file hash) it is the same dataset, so a run resumes on it and a
+    report keeps its runs in one group; one changed reward is another dataset. A run that
+    recorded a file hash (before content fingerprints) is still checked by it."""
+    import dataclasses
+
+    from dtbench.behavior.levels import build_dataset
+    from dtbench.data.format import load
+    from dtbench.envs import get_env
+    from dtbench.fsutil import file_sha256
+    from dtbench.train.rundir import content_fingerprint, file_fingerprint, same_dataset
+
+    env = get_env("hopper")
+    a, b = tmp_path / "a.hdf5", tmp_path / "b.hdf5"
+    save(build_dataset(env, "random", 400, seed=3), a)
+    t = build_dataset(env, "random", 400, seed=3)
+    t.attrs["collected_at"] = "another day"
+    save(t, b, compress=True)
+    assert file_sha256(a) != file_sha256(b)
+    assert content_fingerprint(load(a)) == content_fingerprint(load(b))
+    train_to_end(a, tiny_config(steps=10), tmp_path / "run")
+    assert resume_run(tmp_path / "run", b, {"steps": 20}) is not None  # resumes on the copy
+    changed = load(a)
+    rewards = changed.rewards.copy()
+    rewards[7] += 1e-3
+    c = save(dataclasses.replace(changed, rewards=rewards), tmp_path / "c.hdf5")
+    assert content_fingerprint(load(c)) != content_fingerprint(load(a))
+    with pytest.raises(UserError, match="fingerprint differs"):
+        resume_run(tmp_path / "run", c)
+    assert same_dataset(file_fingerprint(a), a, load(a))  # a run recorded before
+    assert not same_dataset(file_fingerprint(a), b, load(b))
 
 
 def test_in_training_evaluation_logs_and_keeps_resume_exact(tmp_path, hopper_random):

@@ -47,7 +47,34 @@ DATASET_KEYS = ("env_id", "level", "fingerprint", "return_min", "return_max", "r
 
 
 def file_fingerprint(path: Path) -> str:
+    """The hash of a dataset file's bytes: how runs before 2026-12-17 recorded their data.
+    It changes when the same data are collected again (the file holds the collection time)."""
     return "sha256:" + file_sha256(path)
+
+
+def content_fingerprint(data) -> str:
+    """The identity of what a model trains on: env, level and the transition arrays (as
+    loaded, so a compact file and a full one agree), not the attributes. The same policies,
+    seed and simulator collect the same data on any machine and day: one fingerprint, so
+    a study resumed elsewhere keeps its runs in one group."""
+    import hashlib
+
+    import numpy as np
+
+    h = hashlib.sha256(f"{data.env_id}|{data.level}".encode())
+    for key in ("observations", "actions", "rewards", "terminals", "timeouts"):
+        a = np.ascontiguousarray(getattr(data, key))
+        h.update(f"|{key}:{a.dtype.str}:{a.shape}|".encode())
+        h.update(a.tobytes())
+    return "content:" + h.hexdigest()
+
+
+def same_dataset(recorded: str, path: Path, data) -> bool:
+    """Whether `data` (loaded from `path`) is the dataset a run recorded `recorded` for;
+    runs recorded before content fingerprints hold a file hash."""
+    if recorded.startswith("sha256:"):
+        return file_fingerprint(path) == recorded
+    return content_fingerprint(data) == recorded
 
 
 def _finite(x) -> bool:

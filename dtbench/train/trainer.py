@@ -28,11 +28,12 @@ from dtbench.train.rundir import (
     METRICS,
     RUN_JSON,
     WEIGHTS,
-    file_fingerprint,
+    content_fingerprint,
     kept_weights,
     read_metrics,
     read_run,
     run_config,
+    same_dataset,
     training_seconds,
 )
 
@@ -286,7 +287,7 @@ def new_run_meta(cfg: TrainConfig, dataset: Path, data: Trajectories, n_params: 
         "config": cfg.to_dict(),
         "dataset": {
             "path": str(Path(dataset).resolve()),
-            "fingerprint": file_fingerprint(dataset),
+            "fingerprint": content_fingerprint(data),
             "env_id": data.env.env_id,
             "level": data.level,
             "transitions": data.num_transitions,
@@ -366,8 +367,11 @@ def resume_run(
             f"(that would be another run); a resume may set {', '.join(RESUME_CHANGES)}"
         )
     path = Path(dataset) if dataset else Path(meta["dataset"]["path"])
-    if dataset is not None and file_fingerprint(path) != meta["dataset"]["fingerprint"]:
-        raise UserError(f"{path} is not the dataset {run} was trained on (fingerprint differs)")
+    data = None
+    if dataset is not None:  # a dataset named for the resume is checked even if nothing is left
+        data = load(path)
+        if not same_dataset(meta["dataset"]["fingerprint"], path, data):
+            raise UserError(f"{path} is not the dataset {run} was trained on (fingerprint differs)")
     new_steps = changes.get("steps", cfg.steps)
     if meta.get("status") == "finished" and new_steps <= int(meta.get("steps_done", cfg.steps)):
         return None
@@ -379,8 +383,8 @@ def resume_run(
     except (TypeError, ValueError) as e:
         raise UserError(f"bad training config: {e}") from None
     pick_device(cfg.device)
-    data = load(path)
-    if file_fingerprint(path) != meta["dataset"]["fingerprint"]:
+    data = load(path) if data is None else data
+    if not same_dataset(meta["dataset"]["fingerprint"], path, data):
         raise UserError(f"{path} is not the dataset {run} was trained on (fingerprint differs)")
     tr = TrainingRun(run, cfg, data, meta)
     if at:
