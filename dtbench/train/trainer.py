@@ -383,9 +383,10 @@ def resume_run(
     except (TypeError, ValueError) as e:
         raise UserError(f"bad training config: {e}") from None
     pick_device(cfg.device)
-    data = load(path) if data is None else data
-    if not same_dataset(meta["dataset"]["fingerprint"], path, data):
-        raise UserError(f"{path} is not the dataset {run} was trained on (fingerprint differs)")
+    if data is None:  # the run's own dataset path: checked now, once
+        data = load(path)
+        if not same_dataset(meta["dataset"]["fingerprint"], path, data):
+            raise UserError(f"{path} is not the dataset {run} was trained on (fingerprint differs)")
     tr = TrainingRun(run, cfg, data, meta)
     if at:
         tr.load_checkpoint()
