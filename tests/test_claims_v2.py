@@ -383,11 +383,23 @@ def test_every_role_and_context_resolves_on_the_grid_studys_own_cells(tmp_path):
             level="medium-replay",
             context=cfg["model"]["context"],
         )
+        for step in study.overrides["keep_checkpoints"]:  # as the grid sweeps them
+            synthetic_sweep(
+                run / f"sweep-step{step}",
+                c.model,
+                0,
+                lambda t: 0.4 * t,
+                level="medium-replay",
+                context=cfg["model"]["context"],
+                checkpoint=f"step {step}",
+            )
         write_json(run / "run.json", {"config": cfg})
         assert sweep.parent == run
     r = build([tmp_path / "runs"], n_boot=20, agg_reps=50)
     labels = set(r.scores.label)
-    assert len(labels) == len(cells) == len(claims.ROLES) + 3
+    kept = len(study.overrides["keep_checkpoints"])
+    assert kept == 2 and len(labels) == (kept + 1) * len(cells)
+    assert len(cells) == len(claims.ROLES) + 3
     found = {role: claims.resolve(labels, role) for role in claims.ROLES}
     assert None not in found.values() and len(set(found.values())) == len(found), found
     spec = importlib.util.spec_from_file_location("context_v2", PATH.with_name("context.py"))

@@ -79,12 +79,14 @@ def parse_label(label: str) -> tuple[str, int, dict[str, str]]:
 
 
 def resolve(labels, role: str) -> str | None:
-    """The report's label of a role, or None when that configuration did not run."""
+    """The report's label of a role, or None when that configuration did not run. The
+    claims read each run's last weights: the sweeps of its kept checkpoints (labelled
+    "weights=step N") are the report's best-checkpoint table, never a role."""
     model, k, extras = ROLES[role]
     hits = []
     for label in labels:
         lm, lk, le = parse_label(label)
-        if lm != model or (k is not None and lk != k):
+        if lm != model or (k is not None and lk != k) or "weights" in le:
             continue
         if "*" in extras or le == extras:
             hits.append(label)
