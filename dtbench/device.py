@@ -49,5 +49,10 @@ def use_bf16(setting: str, device: torch.device) -> bool:
     return cpu_has_amx()
 
 
+def precision_name(bf16: bool) -> str:
+    """How a run trains: its run.json `precision` (a study keeps one for all its cells)."""
+    return "bf16 autocast" if bf16 else "fp32"
+
+
 def autocast(device: torch.device, enabled: bool):
     return torch.autocast(device.type, dtype=torch.bfloat16) if enabled else nullcontext()

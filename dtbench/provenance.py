@@ -31,6 +31,30 @@ def simulation_versions() -> dict[str, str]:
     return {k: v[k] for k in SIMULATION_PACKAGES}
 
 
+def machine() -> dict[str, str | bool | None]:
+    """The processor a run was made on. torch's CPU kernels round differently on different
+    instruction sets (AVX2, AVX-512, AMX), and bf16 autocast is on only where AMX or CUDA
+    makes it fast (dtbench.device): a run, or a collected dataset, is bit-exact only on the
+    same kind of machine."""
+    import platform
+
+    import torch
+
+    cpu, amx = platform.processor() or platform.machine(), False
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                elif line.startswith("flags"):
+                    amx = " amx_bf16" in line
+                    break
+    except OSError:
+        pass
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    return {"cpu": cpu, "amx": amx, "gpu": gpu}
+
+
 def command_line() -> str:
     return shlex.join(["dtbench", *sys.argv[1:]]) if sys.argv else "dtbench"
 

@@ -554,3 +554,70 @@ def test_a_study_sweeps_the_kept_checkpoints_of_each_cell(cli, tmp_path):
         "trained before"
     )
     pd.testing.assert_frame_equal(pd.read_csv(run / "sweep-step10" / "sweep.csv"), before)
+
+
+def _other(precision: str) -> str:
+    return "fp32" if precision != "fp32" else "bf16 autocast"
+
+
+def test_a_study_refuses_a_cell_at_another_precision_than_its_done_cells(cli, tmp_path):
+    """A study resumed on another kind of machine (bf16 "auto": bf16 autocast with AMX or
+    CUDA, fp32 elsewhere) would pool cells of two precisions: refused before any work, with
+    exit 2; at the done cells' precision it goes on."""
+    out = tmp_path / "out"
+    assert cli("study", tiny(tmp_path), "--out", out).code == 0
+    dt, ddt = out / "runs" / "hopper-random__dt__seed0", out / "runs" / "hopper-random__ddt__seed0"
+    here = json.loads((dt / "run.json").read_text())["precision"]
+    shutil.rmtree(ddt)  # a cell left to train
+    meta = json.loads((dt / "run.json").read_text())
+    (dt / "run.json").write_text(json.dumps({**meta, "precision": _other(here)}))
+    r = cli("study", tiny(tmp_path), "--out", out)
+    assert r.code == 2, r.err
+    assert f"1 cells of this study trained in {_other(here)} (e.g. {dt.name})" in r.err
+    assert f"{ddt.name} would train in {here}" in r.err
+    assert not ddt.exists()  # nothing trained
+    # a run made before run.json recorded its precision: its sweeps tell
+    del meta["precision"]
+    (dt / "run.json").write_text(json.dumps(meta))
+    sweep = json.loads((dt / "sweep" / "sweep.json").read_text())
+    sweep["protocol"]["precision"] = "fp32" if here != "fp32" else "bf16 weights"
+    (dt / "sweep" / "sweep.json").write_text(json.dumps(sweep))
+    r = cli("study", tiny(tmp_path), "--out", out)
+    assert r.code == 2 and f"trained in {_other(here)}" in r.err and not ddt.exists()
+    # the same machine kind as the done cells: the study goes on
+    sweep["protocol"]["precision"] = "fp32" if here == "fp32" else "bf16 weights"
+    (dt / "sweep" / "sweep.json").write_text(json.dumps(sweep))
+    r = cli("study", tiny(tmp_path), "--out", out)
+    assert r.code == 0, r.err
+    assert json.loads((ddt / "run.json").read_text())["precision"] == here
+
+
+def test_a_study_refuses_data_collected_again_that_differ_from_its_cells(cli, tmp_path):
+    """A fresh machine collects a study's data again; on another kind of processor the same
+    seed gives other trajectories. A cell trained on them would pool with cells trained on
+    the first collection: refused, exit 2, the dataset and the done cells kept."""
+    import h5py
+
+    from dtbench.behavior.levels import build_dataset
+    from dtbench.data.format import save
+    from dtbench.envs import get_env
+
+    out = tmp_path / "out"
+    assert cli("study", tiny(tmp_path), "--out", out).code == 0
+    ddt = out / "runs" / "hopper-random__ddt__seed0"
+    shutil.rmtree(ddt)
+    data = out / "datasets" / "hopper-random.hdf5"
+    # other trajectories under the study's seed and size (as another processor makes them)
+    save(build_dataset(get_env("hopper"), "random", 2000, seed=1), data)
+    with h5py.File(data, "r+") as f:
+        f.attrs["seed"] = 0
+    before = data.read_bytes()
+    r = cli("study", tiny(tmp_path), "--out", out)
+    assert r.code == 2, r.err
+    assert "is not the hopper-random data 1 cells of this study trained on" in r.err
+    assert not ddt.exists() and data.read_bytes() == before
+    # the study's own data again (a machine of the kind that made its cells): it goes on
+    data.unlink()
+    r = cli("study", tiny(tmp_path), "--out", out)
+    assert r.code == 0, r.err
+    assert ddt.is_dir()

@@ -382,3 +382,34 @@ def test_rtg_clip_bounds_come_from_the_training_data(hopper_random, tmp_path):
     lo, hi = load_policy(tmp_path / "run").model.rtg_bounds.tolist()
     assert hi == pytest.approx(data.episode_returns.max() / 1000.0, rel=1e-5)
     assert lo <= 0.01
+
+
+def test_a_run_records_its_precision_and_machine_and_a_resume_that_changes_it(
+    cli, tmp_path, hopper_random
+):
+    """bf16 = "auto" trains in bf16 autocast only on AMX CPUs and CUDA: a run resumed on
+    another kind of machine goes on at another precision, which run.json records and the CLI
+    says (dtbench.study.consistency refuses it inside a study)."""
+    run = tmp_path / "run"
+    tr, _ = start_run(hopper_random, tiny_config(bf16="auto"), run)
+    with pytest.raises(KeyboardInterrupt):
+        tr.train(on_step=crash_at(13))
+    meta = read_run(run)
+    here = "bf16 autocast" if tr.bf16 else "fp32"
+    assert meta["precision"] == here and meta["machine"]["cpu"]
+    assert isinstance(meta["machine"]["amx"], bool)
+    other = "fp32" if here != "fp32" else "bf16 autocast"
+    (run / "run.json").write_text(json.dumps({**meta, "precision": other}))  # made elsewhere
+    r = cli("train", "--resume", run)
+    assert r.code == 0, r.err
+    assert f"trained in {other} and goes on in {here}" in r.err
+    meta = read_run(run)
+    assert meta["precision"] == other
+    assert [(c["at_step"], c["precision"]) for c in meta["precision_changes"]] == [(10, here)]
+    # a resume at the run's own precision records nothing
+    tr, _ = start_run(hopper_random, tiny_config(bf16="auto"), tmp_path / "b")
+    with pytest.raises(KeyboardInterrupt):
+        tr.train(on_step=crash_at(13))
+    r = cli("train", "--resume", tmp_path / "b")
+    assert r.code == 0 and "goes on in" not in r.err
+    assert "precision_changes" not in read_run(tmp_path / "b")

@@ -74,6 +74,7 @@ def train(
 ) -> None:
     """Train a model (DT, DDT, BC, RvS, EDT or your own); the run directory holds all it needs
     to resume."""
+    from dtbench.train.rundir import precisions
     from dtbench.train.trainer import resume_run, start_run
 
     check_seed(seed)
@@ -125,6 +126,12 @@ def train(
             return
         tr, _ = opened
         err.print(f"resuming {resume} at step {tr.step}/{tr.cfg.steps}")
+        change = (tr.meta.get("precision_changes") or [{}])[-1]
+        if change.get("at_step") == tr.step:
+            err.print(
+                f"warning: {resume} trained in {precisions(tr.meta)[-2]} and goes on in "
+                f"{change['precision']} on this machine (recorded in run.json)"
+            )
     else:
         tr = _start(dataset, config, flags, overrides or [], threads, out_dir, force, start_run)
     if tensorboard is not None:

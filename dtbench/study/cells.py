@@ -144,7 +144,9 @@ def run_cell(job: Job) -> dict[str, Any]:
         for folder, step in sweeps_of(job):
             if tr is None and (run / folder / "sweep.json").is_file():
                 continue  # trained before and swept before
-            s = run_sweep(run, job.targets, job.episodes, max_steps=job.max_steps, step=step)
+            s = run_sweep(  # at the precision the cell trains in (a study keeps one)
+                run, job.targets, job.episodes, bf16=cfg.bf16, max_steps=job.max_steps, step=step
+            )
             write_sweep(s, run / folder, force=True)
         t2 = time.perf_counter()
         return {

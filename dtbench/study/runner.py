@@ -21,6 +21,7 @@ from pathlib import Path
 from dtbench.errors import UserError
 from dtbench.provenance import utc_now
 from dtbench.study.cells import Job, cell_job, finished_cell, needs_dataset
+from dtbench.study.consistency import check_data, check_precision
 from dtbench.study.executors import local_executor, ray_executor
 from dtbench.study.spec import Cell, Study
 from dtbench.study.state import StateFile, lock_study
@@ -139,13 +140,14 @@ def _run_locked(study, out, chosen, executor, address, live, workers) -> dict[st
             on_event(c.name, {"status": "failed", "error": str(e)})
     if live is not None:
         live(state.cells)  # the state the study starts from
-    jobs = order_jobs(jobs, lambda name, info: state.update(name, **info))
+    cells, jobs = jobs, order_jobs(jobs, lambda name, info: state.update(name, **info))
     if live is not None:
         live(state.cells)  # the cells found done, at once
+    check_precision(cells, jobs)  # before any dataset is collected
     # only the datasets that cells still train on: a finished study, a published one
     # (results without datasets), or one that lacks only sweeps collects nothing
     needed = {Path(j.dataset).stem for j in jobs if needs_dataset(j)}
-    prepare_datasets(study, out, needed=needed, state=state)
+    check_data(cells, prepare_datasets(study, out, needed=needed, state=state))
     if executor == "local":
         local_executor(jobs, study.threads_per_cell, on_event, workers)
     elif executor == "ray":

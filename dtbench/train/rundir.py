@@ -55,8 +55,10 @@ def file_fingerprint(path: Path) -> str:
 def content_fingerprint(data) -> str:
     """The identity of what a model trains on: env, level and the transition arrays (as
     loaded, so a compact file and a full one agree), not the attributes. The same policies,
-    seed and simulator collect the same data on any machine and day: one fingerprint, so
-    a study resumed elsewhere keeps its runs in one group."""
+    seed and simulator collect the same data on any day and any machine of the same kind
+    (not across processors: torch's kernels round differently on AVX2, AVX-512 and AMX, and
+    dtbench.study.consistency refuses to pool such data): one fingerprint, so a study
+    resumed on a fresh machine keeps its runs in one group."""
     import hashlib
 
     import numpy as np
@@ -104,6 +106,13 @@ def check_meta(meta: dict[str, Any], cfg: TrainConfig) -> str | None:
     if not all(_finite(data[k]) for k in ("return_min", "return_max", "return_mean")):
         return "the dataset's returns are not finite numbers"
     return None
+
+
+def precisions(meta: dict[str, Any]) -> list[str]:
+    """Every precision a run trained in, in order (run.json `precision`, then each change a
+    resume on another kind of machine made); [] for a run made before dtbench recorded it."""
+    first = meta.get("precision")
+    return ([first] if first else []) + [c["precision"] for c in meta.get("precision_changes", [])]
 
 
 def read_run(run: Path) -> dict[str, Any]:

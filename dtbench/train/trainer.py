@@ -15,12 +15,12 @@ import torch.nn.functional as F
 
 from dtbench.data.format import Trajectories, load
 from dtbench.data.sampler import Batch, SegmentSampler, state_stats, top_episodes
-from dtbench.device import autocast, pick_device, use_bf16
+from dtbench.device import autocast, pick_device, precision_name, use_bf16
 from dtbench.errors import UserError
 from dtbench.fsutil import check_out_path, save_torch, write_json, write_with
 from dtbench.models import build_model, count_parameters
 from dtbench.models.registry import resolve as resolve_model
-from dtbench.provenance import command_line, package_versions, utc_now
+from dtbench.provenance import command_line, machine, package_versions, utc_now
 from dtbench.train.checkpoint import read_checkpoint
 from dtbench.train.config import TrainConfig
 from dtbench.train.rundir import (
@@ -30,6 +30,7 @@ from dtbench.train.rundir import (
     WEIGHTS,
     content_fingerprint,
     kept_weights,
+    precisions,
     read_metrics,
     read_run,
     run_config,
@@ -332,6 +333,7 @@ def start_run(
     n_params = count_parameters(build_model(cfg.model))
     meta = new_run_meta(cfg, dataset, data, n_params)
     tr = TrainingRun(run, cfg, data, meta)
+    meta["precision"], meta["machine"] = precision_name(tr.bf16), machine()
     if run.exists():
         shutil.rmtree(run)
     try:
@@ -392,6 +394,11 @@ def resume_run(
         tr.load_checkpoint()
     else:  # killed before its first checkpoint: start again from step 0
         tr._trim_metrics()
+    here, before = precision_name(tr.bf16), precisions(meta)
+    if at and before and before[-1] != here:  # bf16 "auto" on another kind of machine
+        meta.setdefault("precision_changes", []).append(
+            {"at_step": tr.step, "precision": here, "machine": machine()}
+        )
     if changes:
         meta["config"] = cfg.to_dict()
         meta.setdefault("changed_on_resume", []).append({"at": utc_now(), **changes})

@@ -1,0 +1,108 @@
+"""One study, one dataset per level and one precision per setting.
+
+A study is resumed over many sessions, and the machine under it may change between them.
+Two things that make its cells comparable do not survive every such change:
+
+- the data: a fresh machine collects each level again (a published study keeps no
+  datasets), and a collection is bit-exact only on the same kind of processor (measured:
+  hopper-medium on an AMD EPYC and on an AMX Xeon; likely torch's CPU kernels, which round
+  differently on AVX2, AVX-512 and AMX: a last-bit difference in one action and the
+  simulator gives another trajectory);
+- the precision: bf16 = "auto" trains in bf16 autocast on AMX CPUs and CUDA, in fp32 on
+  every other machine.
+
+A cell trained on other data or at another precision than the cells done before it would
+pool with them in the report as one configuration's seeds. These checks refuse it, before
+any work, with the cells it disagrees with.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+
+from dtbench.errors import UserError
+from dtbench.study.cells import Job
+
+SWEEP_PRECISION = {"bf16 weights": "bf16 autocast", "fp32": "fp32"}
+
+
+def _meta(job: Job) -> dict | None:
+    try:
+        return json.loads((Path(job.run) / "run.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def run_precisions(job: Job, meta: dict) -> list[str]:
+    """What the cell's run trained in; for a run made before run.json recorded it, what its
+    sweeps ran in (a study sweeps each cell where it trained it, at the same setting)."""
+    from dtbench.train.rundir import precisions
+
+    got = precisions(meta)
+    if got:
+        return got
+    for p in sorted(Path(job.run).glob("sweep*/sweep.json")):
+        try:
+            prec = json.loads(p.read_text())["protocol"]["precision"]
+        except (OSError, ValueError, KeyError):
+            continue
+        return [SWEEP_PRECISION.get(prec, prec)]
+    return []
+
+
+def precision_here(job: Job) -> str:
+    from dtbench.device import pick_device, precision_name, use_bf16
+
+    return precision_name(use_bf16(job.config["bf16"], pick_device(job.config["device"])))
+
+
+def check_precision(cells: list[Job], todo: list[Job]) -> None:
+    """Every cell of one bf16 setting trains in one precision: a cell left to train or sweep
+    here must match what the cells with a run (any of `cells`) trained in."""
+    made: dict[str, dict[str, list[str]]] = defaultdict(lambda: defaultdict(list))
+    for job in cells:
+        meta = _meta(job)
+        for prec in run_precisions(job, meta) if meta else []:
+            made[job.config["bf16"]][prec].append(job.cell)
+    for job in todo:
+        here, before = precision_here(job), made.get(job.config["bf16"], {})
+        other = {p: c for p, c in before.items() if p != here}
+        if other:
+            from dtbench.provenance import machine
+
+            prec, names = next(iter(other.items()))
+            raise UserError(
+                f"{len(set(names))} cells of this study trained in {prec} (e.g. {names[0]}); "
+                f"on this machine ({machine()['cpu']}) {job.cell} would train in {here} "
+                f'(bf16 = "{job.config["bf16"]}"): finish the study on the kind of machine '
+                "that made its cells, or start a new study directory"
+            )
+
+
+def check_data(cells: list[Job], datasets: dict[str, Path]) -> None:
+    """Every cell of one level trains on one dataset: each dataset the study has just found
+    or collected (key → file) must be the one the cells with a run trained on."""
+    from dtbench.data.format import load
+    from dtbench.train.rundir import content_fingerprint, same_dataset
+
+    made: dict[str, dict[str, list[str]]] = defaultdict(lambda: defaultdict(list))
+    for job in cells:
+        meta = _meta(job)
+        if meta and Path(job.dataset).stem in datasets:
+            made[Path(job.dataset).stem][meta["dataset"]["fingerprint"]].append(job.cell)
+    for key, path in datasets.items():
+        if not made.get(key):
+            continue
+        data = load(path)
+        here = content_fingerprint(data)
+        other = {fp: c for fp, c in made[key].items() if not same_dataset(fp, path, data)}
+        if other:
+            fp, names = next(iter(other.items()))
+            raise UserError(
+                f"{path} ({here[:20]}…) is not the {key} data {len(set(names))} cells of this "
+                f"study trained on ({fp[:20]}…, e.g. {names[0]}): a collection is bit-exact "
+                "only on the same kind of machine; finish the study on the kind that made its "
+                "cells, or start a new study directory"
+            )
