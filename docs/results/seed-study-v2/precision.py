@@ -58,7 +58,10 @@ def main(root: Path) -> str:
         twin = grid / run.name
         if not (twin / "sweep" / "sweep.json").is_file():
             continue
-        prec = json.loads((run / "run.json").read_text()).get("precision")
+        meta = json.loads((run / "run.json").read_text())
+        # runs made before run.json recorded the precision: bf16 = "off" is fp32 anywhere
+        off = meta.get("config", {}).get("bf16") == "off"
+        prec = meta.get("precision") or ("fp32" if off else None)
         if prec != "fp32":
             raise SystemExit(f"precision.py: {run} trained in {prec}, not fp32")
         seed = int(run.name.rsplit("seed", 1)[1])
