@@ -40,19 +40,17 @@ def machine() -> dict[str, str | bool | None]:
 
     import torch
 
-    cpu, amx = platform.processor() or platform.machine(), False
+    from dtbench.device import cpu_has_amx
+
+    cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                elif line.startswith("flags"):
-                    amx = " amx_bf16" in line
-                    break
+            names = (ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
+            cpu = next(names, cpu)
     except OSError:
         pass
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
-    return {"cpu": cpu, "amx": amx, "gpu": gpu}
+    return {"cpu": cpu, "amx": cpu_has_amx(), "gpu": gpu}
 
 
 def command_line() -> str:

@@ -56,8 +56,8 @@ def content_fingerprint(data) -> str:
     """The identity of what a model trains on: env, level and the transition arrays (as
     loaded, so a compact file and a full one agree), not the attributes. The same policies,
     seed and simulator collect the same data on any day and any machine of the same kind
-    (not across processors: torch's kernels round differently on AVX2, AVX-512 and AMX, and
-    dtbench.study.consistency refuses to pool such data): one fingerprint, so a study
+    (not across processors, measured on hopper between an AMD EPYC and an AMX Xeon; a study
+    refuses to pool such data: dtbench.study.consistency): one fingerprint, so a study
     resumed on a fresh machine keeps its runs in one group."""
     import hashlib
 
