@@ -573,7 +573,7 @@ def test_a_study_refuses_a_cell_at_another_precision_than_its_done_cells(cli, tm
     (dt / "run.json").write_text(json.dumps({**meta, "precision": _other(here)}))
     r = cli("study", tiny(tmp_path), "--out", out)
     assert r.code == 2, r.err
-    assert f"1 cells of this study trained in {_other(here)} (e.g. {dt.name})" in r.err
+    assert f"1 hopper cells of this study trained in {_other(here)} (e.g. {dt.name})" in r.err
     assert f"{ddt.name} would train in {here}" in r.err
     assert not ddt.exists()  # nothing trained
     # a run made before run.json recorded its precision: its sweeps tell
@@ -590,6 +590,36 @@ def test_a_study_refuses_a_cell_at_another_precision_than_its_done_cells(cli, tm
     r = cli("study", tiny(tmp_path), "--out", out)
     assert r.code == 0, r.err
     assert json.loads((ddt / "run.json").read_text())["precision"] == here
+
+
+def test_precision_is_one_per_env_not_one_per_study(tmp_path):
+    """Two envs of one study may come from two kinds of machine, one kind each: a walker2d
+    cell in another precision than the done hopper cells goes on; a hopper cell does not,
+    whichever envs the run selects."""
+    from dtbench.study.cells import Job
+    from dtbench.study.consistency import check_precision, precision_here
+
+    def job(env: str, seed: int, precision: str | None = None) -> Job:
+        run = tmp_path / f"{env}-medium__dt__seed{seed}"
+        if precision is not None:
+            run.mkdir()
+            (run / "run.json").write_text(json.dumps({"precision": precision}))
+        return Job(
+            cell=run.name, env=env, run=str(run), dataset=str(tmp_path / f"{env}-medium.hdf5"),
+            config={"bf16": "auto", "device": "cpu"}, targets=None, episodes=1, max_steps=None,
+            threads=1,
+        )  # fmt: skip
+
+    done = job("hopper", 0, _other(precision_here(job("hopper", 9))))
+    walker, hopper = job("walker2d", 0), job("hopper", 1)
+    check_precision([done, walker, hopper], [walker])  # another env: goes on
+    with pytest.raises(UserError, match="1 hopper cells of this study trained in"):
+        check_precision([done, walker, hopper], [hopper, walker])
+    # the env's own cells at its precision, the other env's at another: goes on
+    walker_done = job("walker2d", 1, precision_here(walker))
+    check_precision([done, walker_done, walker], [walker])
+    with pytest.raises(UserError, match="1 walker2d cells"):
+        check_precision([job("walker2d", 2, _other(precision_here(walker))), walker], [walker])
 
 
 def test_a_study_refuses_data_collected_again_that_differ_from_its_cells(cli, tmp_path):

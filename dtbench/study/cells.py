@@ -19,6 +19,7 @@ class Job:
     """Everything a worker needs to run one cell (it crosses processes: plain data)."""
 
     cell: str
+    env: str
     run: str
     dataset: str
     config: dict[str, Any]  # the resolved TrainConfig, as a dict
@@ -33,6 +34,7 @@ def cell_job(study: Study, cell: Cell, dataset: Path, run: Path) -> Job:
     cfg = cell_config(study, cell)
     return Job(
         cell=cell.name,
+        env=cell.env,
         run=str(run),
         dataset=str(dataset),
         config=cfg.to_dict(),

@@ -1,4 +1,4 @@
-"""One study, one dataset per level and one precision per setting.
+"""One study, one dataset per level and one precision per env and setting.
 
 A study is resumed over many sessions, and the machine under it may change between them.
 Two things that make its cells comparable do not survive every such change:
@@ -14,6 +14,12 @@ Two things that make its cells comparable do not survive every such change:
 A cell trained on other data or at another precision than the cells done before it would
 pool with them in the report as one configuration's seeds. These checks refuse it, before
 any work, with the cells it disagrees with.
+
+The unit is the env: every comparison a report makes is paired within one dataset and every
+per-env claim (a mean over levels) within one env, so the cells of one env share one
+precision, while two envs may have been made on two kinds of machine (one kind each; their
+data bind them to it anyway). An aggregate across envs then pools envs of two precisions;
+the report's protocol lists them.
 """
 
 from __future__ import annotations
@@ -59,25 +65,25 @@ def precision_here(job: Job) -> str:
 
 
 def check_precision(cells: list[Job], todo: list[Job]) -> None:
-    """Every cell of one bf16 setting trains in one precision: a cell left to train or sweep
-    here must match what the cells with a run (any of `cells`) trained in."""
-    made: dict[str, dict[str, list[str]]] = defaultdict(lambda: defaultdict(list))
+    """Every cell of one env and bf16 setting trains in one precision: a cell left to train or
+    sweep here must match what that env's cells with a run (any of `cells`) trained in."""
+    made: dict[tuple, dict[str, list[str]]] = defaultdict(lambda: defaultdict(list))
     for job in cells:
         meta = _meta(job)
         for prec in run_precisions(job, meta) if meta else []:
-            made[job.config["bf16"]][prec].append(job.cell)
+            made[job.env, job.config["bf16"]][prec].append(job.cell)
     for job in todo:
-        here, before = precision_here(job), made.get(job.config["bf16"], {})
+        here, before = precision_here(job), made.get((job.env, job.config["bf16"]), {})
         other = {p: c for p, c in before.items() if p != here}
         if other:
             from dtbench.provenance import machine
 
             prec, names = next(iter(other.items()))
             raise UserError(
-                f"{len(set(names))} cells of this study trained in {prec} (e.g. {names[0]}); "
-                f"on this machine ({machine()['cpu']}) {job.cell} would train in {here} "
-                f'(bf16 = "{job.config["bf16"]}"): finish the study on the kind of machine '
-                "that made its cells, or start a new study directory"
+                f"{len(set(names))} {job.env} cells of this study trained in {prec} (e.g. "
+                f"{names[0]}); on this machine ({machine()['cpu']}) {job.cell} would train in "
+                f'{here} (bf16 = "{job.config["bf16"]}"): finish {job.env} on the kind of '
+                "machine that made its cells, or start a new study directory"
             )
 
 
