@@ -481,3 +481,33 @@ def test_no_kept_checkpoints_leaves_the_best_checkpoint_table_empty(tmp_path):
         synthetic_sweep(tmp_path / f"s{seed}", "dt", seed, lambda t: 1500.0)
     r = build([tmp_path], n_boot=20)
     assert r.checkpoints.empty
+
+
+def test_protocol_names_the_precision_of_each_env_and_cells_that_mix_two(tmp_path):
+    """Envs made on two kinds of machine are named with their precision; a cell whose seeds
+    ran at two precisions is named, since the report pools them all the same."""
+    from types import SimpleNamespace
+
+    from dtbench.report import _precision_line
+    from dtbench.report.cells import Curve
+    from dtbench.report.inputs import Item
+
+    def item(env_id, precision):
+        sweep = SimpleNamespace(protocol={"env_id": env_id, "precision": precision})
+        return Item(sweep, None, None, "x")
+
+    def curve(env_id, *precs, level="medium"):
+        c = Curve([item(env_id, p) for p in precs], {"model": "dt"}, "dt K=20")
+        c.items[0].p["dataset_level"] = level
+        return c
+
+    one = [curve("Hopper-v5", "bf16 weights"), curve("Walker2d-v5", "bf16 weights")]
+    assert _precision_line(one, ["bf16 weights"]) == "Precision at evaluation: bf16 weights."
+    two = [curve("Hopper-v5", "bf16 weights"), curve("Walker2d-v5", "fp32")]
+    line = _precision_line(two, ["bf16 weights", "fp32"])
+    assert "(hopper: bf16 weights; walker2d: fp32)" in line and "pooled" not in line
+    mixed = [curve("Hopper-v5", "bf16 weights", "fp32"), curve("Walker2d-v5", "fp32")]
+    line = _precision_line(mixed, ["bf16 weights", "fp32"])
+    assert "hopper:" not in line
+    assert "more than one precision, pooled: hopper-medium dt K=20" in line
+    assert "walker2d-medium" not in line

@@ -69,6 +69,25 @@ def _fmt(v, nd=1) -> str:
     return str(v)
 
 
+def _precision_line(curves: list[Curve], prec: list[str]) -> str:
+    """The precisions the sweeps ran in: by env when envs differ, and every cell whose seeds
+    ran in more than one (its seeds pool as one configuration's all the same)."""
+    by_env: dict[str, set] = {}
+    for c in curves:
+        by_env.setdefault(c.env.name, set()).update(it.p["precision"] for it in c.items)
+    line = f"Precision at evaluation: {', '.join(prec)}"
+    if len(prec) > 1 and all(len(v) == 1 for v in by_env.values()):
+        line += " (" + "; ".join(f"{e}: {next(iter(v))}" for e, v in sorted(by_env.items())) + ")"
+    mixed = [c for c in curves if len({it.p["precision"] for it in c.items}) > 1]
+    if mixed:
+        names = [f"{c.dataset} {c.label or c.model}" for c in mixed]
+        line += (
+            f". Seeds of one cell at more than one precision, pooled: {', '.join(names[:5])}"
+            + (f" and {len(names) - 5} more" if len(names) > 5 else "")
+        )
+    return line + "."
+
+
 def _protocol(curves: list[Curve], score_at: str | None, agg_notes: list[str]) -> list[str]:
     from dtbench.analysis.boundary import MIN_EPISODES, MIN_TARGETS, TOLERANCE
 
@@ -99,7 +118,7 @@ def _protocol(curves: list[Curve], score_at: str | None, agg_notes: list[str]) -
         f"Weights: {', '.join(ckpt)} (a run's final weights, or a step it kept, labelled; "
         "the best checkpoint only in its own table, chosen per seed on the evaluation itself "
         "and, apart, on held-out episodes).",
-        f"Precision at evaluation: {', '.join(prec)}.",
+        _precision_line(curves, prec),
         f"Normalized scores use D4RL's references (random / expert return): {refs} "
         "(d4rl/infos.py, gym v2 envs). 'Of dataset best' rescales so that 100 = the best "
         "episode of the training dataset.",
