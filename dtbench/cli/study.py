@@ -133,7 +133,8 @@ def study(
             guess = f"≈ {st['left_s'] / 3600:.1f} core-hours" if st["left_s"] else "unknown"
             unk = st["left_unknown"]
             lines.append(
-                f"left: {n_left} cells, {guess} (each from the done cells of its configuration"
+                f"left: {n_left} cells, {guess} (each from the done cells of its configuration, "
+                "in its env where it has some"
                 + (f"; {unk} with none done yet, not counted" if unk else "")
                 + ")"
             )

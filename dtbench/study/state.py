@@ -127,26 +127,33 @@ def study_status(out: Path) -> dict[str, Any]:
 
 def _time_left(out: Path, cells: dict[str, dict], trained: dict[str, int]) -> tuple[float, int]:
     """Core-seconds the unfinished cells still need, from the done cells of the same
-    configuration (the cell name less dataset and seed; median training + sweep seconds),
-    less the part of a started cell's training already done; and how many unfinished cells
-    have no done cell of their configuration to go by."""
+    configuration (the cell name less dataset and seed; median training + sweep seconds) in
+    the same env where it has some (episode lengths, and the kind of machine an env is made
+    on, differ between envs), else in any env; less the part of a started cell's training
+    already done; and how many unfinished cells have no done cell of their configuration to
+    go by."""
     import statistics
 
     def config(name: str) -> str:
         return name.split("__")[1] if name.count("__") == 2 else name
 
-    cost: dict[str, list[float]] = {}
+    def env_config(name: str) -> tuple[str, str]:
+        return name.split("-")[0], config(name)
+
+    cost: dict = {}
     for name, c in cells.items():
         if c.get("status") == "done" and c.get("train_s"):
-            cost.setdefault(config(name), []).append(c["train_s"] + c.get("sweep_s", 0.0))
+            for key in (config(name), env_config(name)):
+                cost.setdefault(key, []).append(c["train_s"] + c.get("sweep_s", 0.0))
     left, unknown = 0.0, 0
     for name, c in cells.items():
         if c.get("status") == "done":
             continue
-        if config(name) not in cost:
+        key = env_config(name) if env_config(name) in cost else config(name)
+        if key not in cost:
             unknown += 1
             continue
-        each = statistics.median(cost[config(name)])
+        each = statistics.median(cost[key])
         if name in trained:  # a started cell: the share of its steps still to train
             try:
                 steps = read_json(out / "runs" / name / "run.json")["config"]["steps"]
