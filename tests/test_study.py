@@ -618,8 +618,9 @@ def test_precision_is_one_per_env_not_one_per_study(tmp_path):
     done = job("hopper", 0, _other(precision_here(job("hopper", 9))))
     walker, hopper = job("walker2d", 0), job("hopper", 1)
     check_precision([done, walker, hopper], [walker])  # another env: goes on
-    with pytest.raises(UserError, match="1 hopper cells of this study trained in"):
+    with pytest.raises(UserError, match="1 hopper cells of this study trained in") as e:
         check_precision([done, walker, hopper], [hopper, walker])
+    assert "(here: --env walker2d)" in str(e.value)  # what this machine may run instead
     # the env's own cells at its precision, the other env's at another: goes on
     walker_done = job("walker2d", 1, precision_here(walker))
     check_precision([done, walker_done, walker], [walker])

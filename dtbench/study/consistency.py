@@ -72,19 +72,26 @@ def check_precision(cells: list[Job], todo: list[Job]) -> None:
         meta = _meta(job)
         for prec in run_precisions(job, meta) if meta else []:
             made[job.env, job.config["bf16"]][prec].append(job.cell)
+    refused = []  # (job, precision here, {precision: cells}) of each cell that disagrees
     for job in todo:
         here, before = precision_here(job), made.get((job.env, job.config["bf16"]), {})
         other = {p: c for p, c in before.items() if p != here}
         if other:
-            from dtbench.provenance import machine
+            refused.append((job, here, other))
+    if refused:
+        from dtbench.provenance import machine
 
-            prec, names = next(iter(other.items()))
-            raise UserError(
-                f"{len(set(names))} {job.env} cells of this study trained in {prec} (e.g. "
-                f"{names[0]}); on this machine ({machine()['cpu']}) {job.cell} would train in "
-                f'{here} (bf16 = "{job.config["bf16"]}"): finish {job.env} on the kind of '
-                "machine that made its cells, or start a new study directory"
-            )
+        job, here, other = refused[0]
+        prec, names = next(iter(other.items()))
+        fine = list(dict.fromkeys(j.env for j in todo if j.env not in {r[0].env for r in refused}))
+        raise UserError(
+            f"{len(set(names))} {job.env} cells of this study trained in {prec} (e.g. "
+            f"{names[0]}); on this machine ({machine()['cpu']}) {job.cell} would train in "
+            f'{here} (bf16 = "{job.config["bf16"]}"): finish {job.env} on the kind of '
+            "machine that made its cells"
+            + (f" (here: --env {' --env '.join(fine)})" if fine else "")
+            + ", or start a new study directory"
+        )
 
 
 def check_data(cells: list[Job], datasets: dict[str, Path]) -> None:
