@@ -54,6 +54,23 @@ def test_step_at_half_is_a_jump_then_plateau():
     assert b.g_star == pytest.approx(55, abs=5.01)  # halfway between the targets 50 and 60
     assert b.g_star_ci_low <= b.g_star <= b.g_star_ci_high
     assert b.controllable_low is None  # two levels: no range the target steers
+    # a clear jump: every resample picks the gap 50–60, and the interval is that gap, not
+    # the zero-width [55, 55] of the midpoints (a rule "CI inside a range" would pass it)
+    assert (b.g_star_ci_low, b.g_star_ci_high) == (50.0, 60.0)
+
+
+def test_a_step_whose_gap_the_resamples_disagree_on_gets_every_gap_they_pick():
+    """Seeds that jump at different targets: the interval spans the gaps they pick."""
+    rng = np.random.default_rng(3)
+    rows = []
+    for s, at in enumerate([40, 60, 60, 80]):  # seed s jumps just above `at`
+        for t in TARGETS:
+            for _ in range(5):
+                rows.append((s, t, (30.0 if t <= at else 90.0) + rng.normal(0, 2.0)))
+    b = analyze(pd.DataFrame(rows, columns=["seed", "target", "return"]))
+    assert b.classification == "saturates" and b.shape == "step"
+    assert b.g_star_ci_low <= 40.0 and b.g_star_ci_high >= 90.0  # the gaps 40–50 … 80–90
+    assert b.g_star_ci_low in TARGETS and b.g_star_ci_high in TARGETS
 
 
 def test_flat_curve_ignores_the_target():

@@ -26,7 +26,10 @@ seeds resampled, then episodes within each (seed, target)). The curve is then cl
                with its breakpoint g* inside the tested range;
     follows    the rise is significant, otherwise.
 g* gets a 95% CI from the same hierarchical bootstrap; the chosen shape is refitted on each
-resample.
+resample. A step's breakpoint is the midpoint of the two tested targets it falls between,
+and the data say no more than that it lies in that gap: its CI runs from the lower target
+of the gaps the resamples pick (2.5th percentile) to their upper target (97.5th), so a jump
+every resample puts in one gap gets that gap, never a zero-width interval.
 """
 
 from __future__ import annotations
@@ -292,8 +295,13 @@ def analyze_curve(
     g = ci_lo = ci_hi = None
     if cls == "saturates":
         g = best.params["g"]
-        gs = [fit_shape(best.shape, rx, ry).params["g"] for rx, ry in resamples]
-        ci_lo, ci_hi = (float(v) for v in np.percentile(gs, [2.5, 97.5]))
+        gs = np.array([fit_shape(best.shape, rx, ry).params["g"] for rx, ry in resamples])
+        if best.shape == "step":  # a jump is only known to lie between two tested targets
+            lo_t = np.array([xs[xs < v].max() for v in gs])
+            hi_t = np.array([xs[xs > v].min() for v in gs])
+            ci_lo, ci_hi = float(np.percentile(lo_t, 2.5)), float(np.percentile(hi_t, 97.5))
+        else:
+            ci_lo, ci_hi = (float(v) for v in np.percentile(gs, [2.5, 97.5]))
     lo, hi = _controllable(best, cls, xs)
     g_raw = None if g is None else g / norm + ref_min
     return Boundary(
