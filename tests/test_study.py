@@ -428,6 +428,10 @@ def test_status_reports_a_study_without_running_it(cli, tmp_path):
         assert f"{c['train_s']:,.0f}" in line and "done" in line
     assert (out / "study.json").read_text() == before  # read-only
     assert "left:" not in r.out
+    # what each env's cells were made on: the machine a later session must match
+    meta = json.loads((out / "runs" / "hopper-random__dt__seed0" / "run.json").read_text())
+    made = f"hopper cells trained in {meta['precision']} (2); CPU: {meta['machine']['cpu']} (2)"
+    assert made in r.out
 
 
 def test_status_estimates_the_time_left_from_done_cells_of_the_same_config(tmp_path):

@@ -124,6 +124,10 @@ def study(
             f"dataset {key}: {d['transitions']:,} transitions, collected in {d['collect_s']:.0f} s"
             for key, d in st["datasets"].items()
         ]
+        for env, m in st["made_on"].items():  # one kind of machine per env (docs/studies.md)
+            precs = ", ".join(f"{p} ({n})" for p, n in m["precision"].items())
+            cpus = ", ".join(f"{c} ({n})" for c, n in m["cpu"].items())
+            lines.append(f"{env} cells trained in {precs or 'not recorded'}; CPU: {cpus}")
         lines.append(
             f"done cells: training {st['train_s'] / 3600:.2f} h, sweeps "
             f"{st['sweep_s'] / 60:.1f} min (summed over cells)"

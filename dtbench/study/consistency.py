@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 from dtbench.errors import UserError
 from dtbench.study.cells import Job
@@ -41,15 +42,15 @@ def _meta(job: Job) -> dict | None:
         return None
 
 
-def run_precisions(job: Job, meta: dict) -> list[str]:
-    """What the cell's run trained in; for a run made before run.json recorded it, what its
+def run_precisions(run: str | Path, meta: dict) -> list[str]:
+    """What a cell's run trained in; for a run made before run.json recorded it, what its
     sweeps ran in (a study sweeps each cell where it trained it, at the same setting)."""
     from dtbench.train.rundir import precisions
 
     got = precisions(meta)
     if got:
         return got
-    for p in sorted(Path(job.run).glob("sweep*/sweep.json")):
+    for p in sorted(Path(run).glob("sweep*/sweep.json")):
         try:
             prec = json.loads(p.read_text())["protocol"]["precision"]
         except (OSError, ValueError, KeyError):
@@ -70,7 +71,7 @@ def check_precision(cells: list[Job], todo: list[Job]) -> None:
     made: dict[tuple, dict[str, list[str]]] = defaultdict(lambda: defaultdict(list))
     for job in cells:
         meta = _meta(job)
-        for prec in run_precisions(job, meta) if meta else []:
+        for prec in run_precisions(job.run, meta) if meta else []:
             made[job.env, job.config["bf16"]][prec].append(job.cell)
     refused = []  # (job, precision here, {precision: cells}) of each cell that disagrees
     for job in todo:
@@ -119,3 +120,22 @@ def check_data(cells: list[Job], datasets: dict[str, Path]) -> None:
                 "only on the same kind of machine; finish the study on the kind that made its "
                 "cells, or start a new study directory"
             )
+
+
+def made_on(out: Path, cells: dict[str, dict]) -> dict[str, dict[str, Any]]:
+    """Per env, what its cells with a run trained in and on which CPUs: {env: {"precision":
+    {name: cells}, "cpu": {model: cells}}} (a run made before run.json recorded its machine
+    counts under "not recorded")."""
+    got: dict[str, dict[str, Any]] = {}
+    for name in cells:
+        run = out / "runs" / name
+        try:
+            meta = json.loads((run / "run.json").read_text())
+        except (OSError, ValueError):
+            continue
+        env = got.setdefault(name.split("-")[0], {"precision": {}, "cpu": {}})
+        for prec in dict.fromkeys(run_precisions(run, meta)):
+            env["precision"][prec] = env["precision"].get(prec, 0) + 1
+        cpu = (meta.get("machine") or {}).get("cpu") or "not recorded"
+        env["cpu"][cpu] = env["cpu"].get(cpu, 0) + 1
+    return got

@@ -112,6 +112,8 @@ def study_status(out: Path) -> dict[str, Any]:
         counts[c.get("status", "pending")] = counts.get(c.get("status", "pending"), 0) + 1
     done = [c for c in cells.values() if c.get("status") == "done"]
     left_s, unknown = _time_left(out, cells, trained)
+    from dtbench.study.consistency import made_on
+
     return {
         "name": doc.get("name"),
         "running": lock_holder(out),
@@ -122,6 +124,7 @@ def study_status(out: Path) -> dict[str, Any]:
         "sweep_s": sum(c.get("sweep_s", 0.0) for c in done),
         "left_s": left_s,
         "left_unknown": unknown,
+        "made_on": made_on(out, cells),
     }
 
 
