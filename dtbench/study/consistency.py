@@ -31,6 +31,7 @@ from typing import Any
 
 from dtbench.errors import UserError
 from dtbench.study.cells import Job
+from dtbench.study.spec import name_parts
 
 SWEEP_PRECISION = {"bf16 weights": "bf16 autocast", "fp32": "fp32"}
 
@@ -133,7 +134,7 @@ def made_on(out: Path, cells: dict[str, dict]) -> dict[str, dict[str, Any]]:
             meta = json.loads((run / "run.json").read_text())
         except (OSError, ValueError):
             continue
-        env = got.setdefault(name.split("-")[0], {"precision": {}, "cpu": {}})
+        env = got.setdefault(name_parts(name)[0], {"precision": {}, "cpu": {}})
         for prec in dict.fromkeys(run_precisions(run, meta)):
             env["precision"][prec] = env["precision"].get(prec, 0) + 1
         cpu = (meta.get("machine") or {}).get("cpu") or "not recorded"

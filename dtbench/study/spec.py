@@ -65,6 +65,14 @@ class Cell:
         return f"{self.dataset}__{self.model}{k}{v}__seed{self.seed}"
 
 
+def name_parts(name: str) -> tuple[str, str]:
+    """(env, configuration) of a cell named by `Cell.name`: the configuration is the name
+    less its dataset and seed, what the cells of one model and variant share across datasets
+    and seeds. A name of another form is its own configuration."""
+    env = name.split("-")[0]  # a study names envs by their short names (load_study), none with "-"
+    return env, (name.split("__")[1] if name.count("__") == 2 else name)
+
+
 @dataclass
 class Study:
     name: str

@@ -137,11 +137,10 @@ def _time_left(out: Path, cells: dict[str, dict], trained: dict[str, int]) -> tu
     go by."""
     import statistics
 
-    def config(name: str) -> str:
-        return name.split("__")[1] if name.count("__") == 2 else name
+    from dtbench.study.spec import name_parts as env_config
 
-    def env_config(name: str) -> tuple[str, str]:
-        return name.split("-")[0], config(name)
+    def config(name: str) -> str:
+        return env_config(name)[1]
 
     cost: dict = {}
     for name, c in cells.items():
