@@ -511,3 +511,20 @@ def test_protocol_names_the_precision_of_each_env_and_cells_that_mix_two(tmp_pat
     assert "hopper:" not in line
     assert "more than one precision, pooled: hopper-medium dt K=20" in line
     assert "walker2d-medium" not in line
+
+
+def test_context_figure_draws_only_the_datasets_whose_cells_vary_k(tmp_path):
+    import warnings
+
+    from dtbench.report.plots import context_figure
+
+    rows = [("hopper-medium-replay", "dt", k, 50.0 + k) for k in (5, 20)]
+    rows += [("walker2d-medium", "dt", 20, 60.0), ("walker2d-medium", "bc", 20, 61.0)]
+    scores = pd.DataFrame(rows, columns=["dataset", "family", "context", "score_mean"])
+    scores["score_std"] = 1.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # an axis without a curve warns at its legend
+        paths = context_figure(scores, tmp_path)
+    assert paths and all(p.is_file() for p in paths)
+    one_k = scores[scores.dataset == "walker2d-medium"]  # K differs between models only
+    assert context_figure(one_k.assign(context=[20, 40]), tmp_path / "none") == []

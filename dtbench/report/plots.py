@@ -124,15 +124,15 @@ def loss_figure(curves: list[Curve], out: Path) -> list[Path]:
 
 def context_figure(scores, out: Path) -> list[Path]:
     """Score against context length K for each model, per dataset (only when K varies)."""
-    if scores["context"].nunique() < 2:
+    varies = scores.groupby(["dataset", "family"])["context"].transform("nunique") >= 2
+    scores = scores[varies]  # the families (the same cell but for K) that vary K
+    if scores.empty:
         return []
     datasets = sorted(scores["dataset"].unique())
     fig, axes = _grid(len(datasets))
     for ax, ds in zip(axes, datasets, strict=False):
         sub = scores[scores.dataset == ds]
-        for family, g in sub.groupby("family"):  # the same cell but for K
-            if g["context"].nunique() < 2:
-                continue
+        for family, g in sub.groupby("family"):
             g = g.sort_values("context")
             ax.errorbar(
                 g["context"],
