@@ -286,8 +286,9 @@ def _ddt(t: Tables, env: str):
         return None
     m, lo, hi = mean_of(list(diffs.values()), relative=True)
     speeds = [d["speed"] for d in diffs.values()]
+    pct = ci(100 * lo, 100 * hi, 0) + ("" if _nan(lo, hi) else "%")  # "–" alone: no interval
     ev = "; ".join(f"{lv} {fmt(d['diff'])} {ci(d['lo'], d['hi'])}" for lv, d in diffs.items()) + (
-        f"; mean relative {fmt(100 * m, 0)}% {ci(100 * lo, 100 * hi, 0)}%; speed "
+        f"; mean relative {fmt(100 * m, 0)}% {pct}; speed "
         + ", ".join(f"×{fmt(s, 2)}" for s in speeds)
     )
     if _nan(lo, hi):
