@@ -434,6 +434,31 @@ def test_status_reports_a_study_without_running_it(cli, tmp_path):
     assert made in r.out
 
 
+def test_a_dead_studys_running_cells_read_as_pending_not_running(tmp_path):
+    """A study run on one env leaves another env's cells as a dead study left them: the new
+    process (which holds the lock) and --status without a process say pending, not running."""
+    from dtbench.study.state import StateFile, lock_study, study_status
+
+    study = load_study(str(tiny(tmp_path)))
+    dt, ddt = (c.name for c in study.cells)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "study.json").write_text(
+        json.dumps({"cells": {dt: {"status": "running"}, ddt: {"status": "failed"}}})
+    )
+    assert study_status(out)["counts"] == {"pending": 1, "failed": 1}  # no process holds it
+    lock = lock_study(out)
+    try:  # a live study's running cell is running
+        assert study_status(out)["counts"] == {"running": 1, "failed": 1}
+        state = StateFile(out, study, now={ddt})  # a new process runs the ddt cell only
+        assert state.cells[dt]["status"] == "pending" and state.cells[ddt]["status"] == "pending"
+        state.update(ddt, status="done")
+        state = StateFile(out, study, now={dt})
+        assert state.cells[ddt]["status"] == "done"  # a finished cell keeps its state
+    finally:
+        lock.close()
+
+
 def test_status_estimates_the_time_left_from_done_cells_of_the_same_config(tmp_path):
     from dtbench.study.state import _time_left
 

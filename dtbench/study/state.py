@@ -12,10 +12,13 @@ from dtbench.provenance import utc_now
 from dtbench.study.spec import Study
 
 STATE = "study.json"
+STALE = ("running", "queued")  # what a study process's cells are while it lives
 
 
 class StateFile:
-    """study.json. The cells to run now start as pending; the others keep their state."""
+    """study.json. The cells to run now start as pending; the others keep their state, but
+    for running or queued: this process holds the directory's lock (runner), so no other
+    runs them, and a dead study's cells it leaves alone (another env's, say) are pending."""
 
     def __init__(self, out: Path, study: Study, now: set[str] | None = None) -> None:
         self.path = out / STATE
@@ -25,7 +28,7 @@ class StateFile:
         self.cells: dict[str, dict] = {}
         for c in study.cells:
             before = old.get(c.name, {})
-            if now is None or c.name in now:
+            if now is None or c.name in now or before.get("status") in STALE:
                 before = {k: v for k, v in before.items() if k != "status"}
             self.cells[c.name] = {"status": "pending", **before}
         self.study = study
@@ -93,12 +96,18 @@ def lock_holder(out: Path) -> str | None:
 
 def study_status(out: Path) -> dict[str, Any]:
     """A study directory's state as study.json has it, with totals and whether a study
-    process runs there now (a dead run's running/queued cells will resume when started)."""
+    process runs there now (without one, a dead run's running or queued cells show as pending:
+    they resume when it is started again)."""
     path = out / STATE
     if not path.is_file():
         raise UserError(f"no study in {out} (it has no {STATE})")
     doc = read_json(path)
     cells = doc.get("cells", {})
+    holder = lock_holder(out)
+    if holder is None:  # no study process: what a dead one left running waits to resume
+        for c in cells.values():
+            if c.get("status") in STALE:
+                c["status"] = "pending"
     trained: dict[str, int] = {}  # the step each unfinished cell's run has reached
     for name, c in cells.items():  # a cell the pool is on shows as queued: read its run
         metrics = out / "runs" / name / "metrics.csv"
@@ -116,7 +125,7 @@ def study_status(out: Path) -> dict[str, Any]:
 
     return {
         "name": doc.get("name"),
-        "running": lock_holder(out),
+        "running": holder,
         "counts": counts,
         "cells": cells,
         "datasets": doc.get("datasets", {}),
