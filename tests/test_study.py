@@ -472,13 +472,16 @@ def test_status_estimates_the_time_left_from_done_cells_of_the_same_config(tmp_p
     run = tmp_path / "runs" / "hopper-medium__dt__seed2"
     run.mkdir(parents=True)
     (run / "run.json").write_text(json.dumps({"config": {"steps": 400}}))
-    left, unknown = _time_left(tmp_path, cells, {"hopper-medium__dt__seed2": 300})  # 3/4 trained
-    assert left == pytest.approx(110.0 + 110.0 / 4) and unknown == 1  # hopper's own dt cells
+    left = _time_left(tmp_path, cells, {"hopper-medium__dt__seed2": 300})  # 3/4 trained
+    assert left["hopper"]["s"] == pytest.approx(110.0 + 110.0 / 4)  # hopper's own dt cells
+    assert left["hopper"]["cells"] == 3 and left["hopper"]["unknown"] == 1
     # an env with done cells of the config goes by them; one without, by every env's
     cells |= {"walker2d-medium-expert__dt__seed1": {"status": "pending"}}
     cells |= {"halfcheetah-medium__dt__seed0": {"status": "pending"}}
-    left, unknown = _time_left(tmp_path, cells, {"hopper-medium__dt__seed2": 300})
-    assert left == pytest.approx(110.0 + 110.0 / 4 + 310.0 + 210.0) and unknown == 1
+    left = _time_left(tmp_path, cells, {"hopper-medium__dt__seed2": 300})
+    assert left["walker2d"] == {"cells": 1, "s": pytest.approx(310.0), "unknown": 0}
+    assert left["halfcheetah"] == {"cells": 1, "s": pytest.approx(210.0), "unknown": 0}
+    assert left["hopper"]["s"] == pytest.approx(110.0 + 110.0 / 4)
 
 
 @pytest.mark.slow

@@ -142,6 +142,16 @@ def study(
                 + (f"; {unk} with none done yet, not counted" if unk else "")
                 + ")"
             )
+            if len(st["left_by_env"]) > 1:  # each env on its kind of machine: plan them apart
+                lines.append(
+                    "left per env: "
+                    + ", ".join(
+                        f"{env} {e['cells']} cells"
+                        + (f" ≈ {e['s'] / 3600:.1f} core-hours" if e["s"] else "")
+                        + (f" ({e['unknown']} not counted)" if e["unknown"] else "")
+                        for env, e in sorted(st["left_by_env"].items())
+                    )
+                )
         lines.append(
             f"running now: {st['running']}"
             if st["running"]

@@ -120,7 +120,7 @@ def study_status(out: Path) -> dict[str, Any]:
     for c in cells.values():
         counts[c.get("status", "pending")] = counts.get(c.get("status", "pending"), 0) + 1
     done = [c for c in cells.values() if c.get("status") == "done"]
-    left_s, unknown = _time_left(out, cells, trained)
+    left = _time_left(out, cells, trained)
     from dtbench.study.consistency import made_on
 
     return {
@@ -131,19 +131,21 @@ def study_status(out: Path) -> dict[str, Any]:
         "datasets": doc.get("datasets", {}),
         "train_s": sum(c.get("train_s", 0.0) for c in done),
         "sweep_s": sum(c.get("sweep_s", 0.0) for c in done),
-        "left_s": left_s,
-        "left_unknown": unknown,
+        "left_s": sum(e["s"] for e in left.values()),
+        "left_unknown": sum(e["unknown"] for e in left.values()),
+        "left_by_env": left,
         "made_on": made_on(out, cells),
     }
 
 
-def _time_left(out: Path, cells: dict[str, dict], trained: dict[str, int]) -> tuple[float, int]:
-    """Core-seconds the unfinished cells still need, from the done cells of the same
+def _time_left(out: Path, cells: dict[str, dict], trained: dict[str, int]) -> dict[str, dict]:
+    """Per env, its unfinished cells ("cells") and the core-seconds they still need ("s"),
+    from the done cells of the same
     configuration (the cell name less dataset and seed; median training + sweep seconds) in
     the same env where it has some (episode lengths, and the kind of machine an env is made
     on, differ between envs), else in any env; less the part of a started cell's training
     already done; and how many unfinished cells have no done cell of their configuration to
-    go by."""
+    go by ("unknown", not in "s")."""
     import statistics
 
     from dtbench.study.spec import name_parts as env_config
@@ -156,13 +158,15 @@ def _time_left(out: Path, cells: dict[str, dict], trained: dict[str, int]) -> tu
         if c.get("status") == "done" and c.get("train_s"):
             for key in (config(name), env_config(name)):
                 cost.setdefault(key, []).append(c["train_s"] + c.get("sweep_s", 0.0))
-    left, unknown = 0.0, 0
+    left: dict[str, dict] = {}
     for name, c in cells.items():
         if c.get("status") == "done":
             continue
+        env = left.setdefault(env_config(name)[0], {"cells": 0, "s": 0.0, "unknown": 0})
+        env["cells"] += 1
         key = env_config(name) if env_config(name) in cost else config(name)
         if key not in cost:
-            unknown += 1
+            env["unknown"] += 1
             continue
         each = statistics.median(cost[key])
         if name in trained:  # a started cell: the share of its steps still to train
@@ -171,5 +175,5 @@ def _time_left(out: Path, cells: dict[str, dict], trained: dict[str, int]) -> tu
                 each *= 1.0 - min(1.0, trained[name] / steps)
             except (OSError, KeyError, TypeError, ZeroDivisionError, UserError):
                 pass
-        left += each
-    return left, unknown
+        env["s"] += each
+    return left
