@@ -198,14 +198,16 @@ def test_activation_and_init_options():
     assert isinstance(ref.backbone.blocks[0].mlp.act, torch.nn.ReLU)
     assert isinstance(gpt.backbone.blocks[0].mlp.act, torch.nn.GELU)
     # nn.Embedding's default is N(0, 1); GPT-2's N(0, 0.02)
-    assert float(ref.timestep.table.weight.std()) == pytest.approx(1.0, abs=0.05)
-    assert float(gpt.timestep.table.weight.std()) == pytest.approx(0.02, abs=0.002)
+    assert float(ref.timestep.table.weight.detach().std()) == pytest.approx(1.0, abs=0.05)
+    assert float(gpt.timestep.table.weight.detach().std()) == pytest.approx(0.02, abs=0.002)
     # inside the transformer both use GPT-2's init
     for m in (ref, gpt):
-        assert float(m.backbone.blocks[0].mlp.fc.weight.std()) == pytest.approx(0.02, abs=0.002)
+        assert float(m.backbone.blocks[0].mlp.fc.weight.detach().std()) == pytest.approx(
+            0.02, abs=0.002
+        )
     # nn.Linear's default bound 1/sqrt(in) for the state embedding, not N(0, 0.02)
-    assert float(ref.embed_state.weight.abs().max()) <= 1 / np.sqrt(11) + 1e-6
-    assert ref.embed_state.weight.std() > 0.1
+    assert float(ref.embed_state.weight.detach().abs().max()) <= 1 / np.sqrt(11) + 1e-6
+    assert ref.embed_state.weight.detach().std() > 0.1
 
 
 def test_ddt_rtg_clip_holds_the_return_inside_the_data():
