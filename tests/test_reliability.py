@@ -64,6 +64,7 @@ def test_damaged_safetensors_is_named(cli, smoke_runs, tmp_path):
     assert not (run / "sweep").exists()
 
 
+@pytest.mark.filterwarnings("error")  # nothing but the one line: no torch warning before it
 def test_a_pickled_object_checkpoint_is_refused_in_one_line(cli, smoke_runs, tmp_path):
     run = copy_run(smoke_runs["dt"], tmp_path)
     (run / "model.safetensors").unlink()

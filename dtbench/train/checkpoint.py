@@ -4,6 +4,7 @@ errors for files that are damaged or are not what they claim to be."""
 from __future__ import annotations
 
 import pickle
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,9 @@ def read_checkpoint(path: Path, map_location: Any = "cpu") -> dict[str, Any]:
     """A checkpoint.pt, loaded weights-only: a file that needs unpickling of arbitrary
     objects is refused, not executed."""
     try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():  # a plain pickle: torch warns, then loads or refuses it
+            warnings.filterwarnings("ignore", message="Detected pickle protocol")
+            ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, AttributeError) as e:
         raise UserError(
             f"{path} is not a loadable weights-only checkpoint: {_first_line(e)}"
