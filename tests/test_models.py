@@ -253,7 +253,7 @@ def test_rvs_conditions_on_the_average_return_to_go_and_has_no_history():
     # the Gaussian NLL of actions at the mean with std 1: 0.5·log(2π) per dim
     mask = torch.ones(2, 4, dtype=torch.bool)
     loss = m.loss(Batch(s, m._mean(s, r, ts).detach(), r, ts, mask))
-    assert float(loss) == pytest.approx(3 * 0.5 * np.log(2 * np.pi), rel=1e-5)
+    assert float(loss.detach()) == pytest.approx(3 * 0.5 * np.log(2 * np.pi), rel=1e-5)
 
 
 def test_edt_candidates_mask_and_elastic_choice(monkeypatch):
