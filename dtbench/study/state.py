@@ -9,7 +9,7 @@ from typing import Any
 from dtbench.errors import UserError
 from dtbench.fsutil import read_json, write_json
 from dtbench.provenance import utc_now
-from dtbench.study.spec import Study
+from dtbench.study.spec import Study, name_parts
 
 STATE = "study.json"
 STALE = ("running", "queued")  # what a study process's cells are while it lives
@@ -17,8 +17,8 @@ STALE = ("running", "queued")  # what a study process's cells are while it lives
 
 class StateFile:
     """study.json. The cells to run now start as pending; the others keep their state, but
-    for running or queued: this process holds the directory's lock (runner), so no other
-    runs them, and a dead study's cells it leaves alone (another env's, say) are pending."""
+    running or queued ones, which a dead study left (this process holds the directory's
+    lock, so no other runs): they are pending."""
 
     def __init__(self, out: Path, study: Study, now: set[str] | None = None) -> None:
         self.path = out / STATE
@@ -139,32 +139,29 @@ def study_status(out: Path) -> dict[str, Any]:
 
 
 def _time_left(out: Path, cells: dict[str, dict], trained: dict[str, int]) -> dict[str, dict]:
-    """Per env, its unfinished cells ("cells") and the core-seconds they still need ("s"),
-    from the done cells of the same
-    configuration (the cell name less dataset and seed; median training + sweep seconds) in
-    the same env where it has some (episode lengths, and the kind of machine an env is made
-    on, differ between envs), else in any env; less the part of a started cell's training
-    already done; and how many unfinished cells have no done cell of their configuration to
-    go by ("unknown", not in "s")."""
+    """Per env, its unfinished cells ("cells") and the core-seconds they still need ("s"):
+    each the median training + sweep seconds of the done cells of its configuration (the
+    cell name less dataset and seed) in its env where it has some (episode lengths, and the
+    kind of machine an env is made on, differ between envs), else in any env, less the part
+    of a started cell's training already done; and how many have no done cell of their
+    configuration to go by ("unknown", not in "s")."""
     import statistics
 
-    from dtbench.study.spec import name_parts as env_config
-
     def config(name: str) -> str:
-        return env_config(name)[1]
+        return name_parts(name)[1]
 
     cost: dict = {}
     for name, c in cells.items():
         if c.get("status") == "done" and c.get("train_s"):
-            for key in (config(name), env_config(name)):
+            for key in (config(name), name_parts(name)):
                 cost.setdefault(key, []).append(c["train_s"] + c.get("sweep_s", 0.0))
     left: dict[str, dict] = {}
     for name, c in cells.items():
         if c.get("status") == "done":
             continue
-        env = left.setdefault(env_config(name)[0], {"cells": 0, "s": 0.0, "unknown": 0})
+        env = left.setdefault(name_parts(name)[0], {"cells": 0, "s": 0.0, "unknown": 0})
         env["cells"] += 1
-        key = env_config(name) if env_config(name) in cost else config(name)
+        key = name_parts(name) if name_parts(name) in cost else config(name)
         if key not in cost:
             env["unknown"] += 1
             continue
