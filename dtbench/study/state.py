@@ -147,21 +147,20 @@ def _time_left(out: Path, cells: dict[str, dict], trained: dict[str, int]) -> di
     configuration to go by ("unknown", not in "s")."""
     import statistics
 
-    def config(name: str) -> str:
-        return name_parts(name)[1]
-
-    cost: dict = {}
+    cost: dict = {}  # (env, config) and config alone -> each done cell's seconds
     for name, c in cells.items():
         if c.get("status") == "done" and c.get("train_s"):
-            for key in (config(name), name_parts(name)):
+            parts = name_parts(name)
+            for key in (parts, parts[1]):
                 cost.setdefault(key, []).append(c["train_s"] + c.get("sweep_s", 0.0))
     left: dict[str, dict] = {}
     for name, c in cells.items():
         if c.get("status") == "done":
             continue
-        env = left.setdefault(name_parts(name)[0], {"cells": 0, "s": 0.0, "unknown": 0})
+        parts = name_parts(name)
+        env = left.setdefault(parts[0], {"cells": 0, "s": 0.0, "unknown": 0})
         env["cells"] += 1
-        key = name_parts(name) if name_parts(name) in cost else config(name)
+        key = parts if parts in cost else parts[1]
         if key not in cost:
             env["unknown"] += 1
             continue
