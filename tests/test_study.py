@@ -689,3 +689,134 @@ def test_a_study_refuses_data_collected_again_that_differ_from_its_cells(cli, tm
     r = cli("study", tiny(tmp_path), "--out", out)
     assert r.code == 0, r.err
     assert ddt.is_dir()
+
+
+# --- --time-limit: start only the cells that fit -------------------------------------
+
+
+class _Job:  # what the executors read of a Job
+    def __init__(self, cell):
+        self.cell = cell
+
+
+def _instant(job):
+    return {"status": "done", "train_s": 1.0}
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_time_limit_starts_only_the_cells_that_fit(monkeypatch, workers):
+    """A worker that frees takes the first cell in order that fits, skipping one that does
+    not; what fits nothing is returned, pending, never started."""
+    import dtbench.study.cells as cells
+    from dtbench.study.executors import local_executor
+
+    monkeypatch.setattr(cells, "run_cell", _instant)
+    jobs = [_Job(n) for n in ("a-long", "b", "c-long", "d")]
+    events = []
+    held = local_executor(
+        jobs,
+        1,
+        lambda name, info: events.append((name, info["status"])),
+        workers,
+        fits=lambda job: not job.cell.endswith("long"),
+    )
+    assert [j.cell for j in held] == ["a-long", "c-long"]
+    final = {name: st for name, st in events}
+    assert final == {"a-long": "pending", "b": "done", "c-long": "pending", "d": "done"}
+    assert ("a-long", "running") not in events and ("c-long", "running") not in events
+    # without a limit every cell runs, in order
+    events.clear()
+    assert local_executor(jobs, 1, lambda n, i: events.append((n, i["status"])), workers) == []
+    done = [n for n, st in events if st == "done"]
+    assert sorted(done) == [j.cell for j in jobs]
+    if workers == 1:
+        assert done == [j.cell for j in jobs]
+
+
+def test_time_limit_fits_goes_by_the_done_cells_of_each_configuration(tmp_path):
+    from types import SimpleNamespace
+
+    from dtbench.study.runner import time_limit_fits
+
+    cells = {
+        "hopper-medium__dt__seed0": {"status": "done", "train_s": 90.0, "sweep_s": 10.0},
+        "hopper-medium__bc__seed0": {"status": "done", "train_s": 20.0, "sweep_s": 0.0},
+        "hopper-medium__dt__seed1": {"status": "pending"},  # expects 100 s
+        "hopper-medium__dt__seed2": {"status": "pending"},  # 3/4 trained: 25 s
+        "hopper-medium__bc__seed1": {"status": "pending"},  # 20 s
+        "hopper-medium__rvs__seed0": {"status": "pending"},  # none done: as the longest
+    }
+    run = tmp_path / "runs" / "hopper-medium__dt__seed2"
+    run.mkdir(parents=True)
+    (run / "run.json").write_text(json.dumps({"config": {"steps": 400}}))
+    (run / "metrics.csv").write_text("step,loss\n100,1\n300,1\n")
+    state = SimpleNamespace(cells=cells)
+    now = 1000.0
+
+    def fits(left):
+        f = time_limit_fits(tmp_path, state, deadline=now + left, clock=lambda: now)
+        return {
+            n.split("__", 1)[1]
+            for n, c in cells.items()
+            if c["status"] != "done" and f(SimpleNamespace(cell=n))
+        }
+
+    assert fits(10) == set()
+    assert fits(30) == {"dt__seed2", "bc__seed1"}
+    assert fits(99) == {"dt__seed2", "bc__seed1"}
+    assert fits(100) == {"dt__seed1", "dt__seed2", "bc__seed1", "rvs__seed0"}
+    # a study with no done cell: nothing to go by, every cell starts
+    for c in cells.values():
+        c["status"] = "pending"
+    assert fits(1) == {n.split("__", 1)[1] for n in cells}
+
+
+@pytest.mark.slow
+def test_a_time_limit_leaves_the_cells_that_do_not_fit_pending(cli, tmp_path):
+    out = tmp_path / "out"
+    study = tiny(tmp_path)
+    assert cli("study", study, "--out", out, "--workers", 1).code == 0
+    for p in out.glob("runs/*/sweep/sweep.json"):  # as if each cell had taken an hour
+        doc = json.loads(p.read_text())
+        doc["protocol"]["wall_s"] = 3600.0
+        p.write_text(json.dumps(doc))
+    more = tmp_path / "more.toml"
+    more.write_text(study.read_text().replace("seeds = [0]", "seeds = [0, 1]"))
+    r = cli("study", more, "--out", out, "--workers", 1, "--time-limit", "59m")
+    assert r.code == 0, r.err
+    assert "2 cells not started" in r.err and "2/4 cells done" in r.err
+    state = json.loads((out / "study.json").read_text())["cells"]
+    assert {k: c["status"] for k, c in state.items() if "seed1" in k} == {
+        "hopper-random__dt__seed1": "pending",
+        "hopper-random__ddt__seed1": "pending",
+    }
+    assert not (out / "runs" / "hopper-random__dt__seed1").exists()
+    r = cli("study", more, "--out", out, "--workers", 1, "--time-limit", "2h")
+    assert r.code == 0 and "not started" not in r.err
+    assert all(
+        c["status"] == "done"
+        for c in json.loads((out / "study.json").read_text())["cells"].values()
+    )
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--time-limit", "90"], "give a duration"),
+        (["--time-limit", "soon"], "give a duration"),
+        (["--time-limit", "0m"], "more than zero"),
+        (["--time-limit", "2h", "--executor", "ray"], "local executor only"),
+    ],
+)
+def test_bad_time_limits_are_refused(cli, tmp_path, args, message):
+    r = cli("study", tiny(tmp_path), "--out", tmp_path / "out", *args)
+    assert r.code == 2 and message in r.err, r.err
+    assert not (tmp_path / "out").exists()
+
+
+def test_parse_duration():
+    from dtbench.cli.study import parse_duration
+
+    assert parse_duration("2h") == 7200 and parse_duration("90m") == 5400
+    assert parse_duration("1h30m") == 5400 and parse_duration("1.5h") == 5400
+    assert parse_duration("45s") == 45

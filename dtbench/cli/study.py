@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+import time
 from pathlib import Path
 
 import typer
@@ -9,6 +11,20 @@ from rich.console import Console
 
 from dtbench.cli.common import app, err, out
 from dtbench.errors import UserError
+
+
+def parse_duration(text: str) -> float:
+    """Seconds in a duration like 2h, 90m, 1h30m, 45s or 1.5h."""
+    m = re.fullmatch(
+        r"\s*(?:(\d+(?:\.\d+)?)h)?\s*(?:(\d+(?:\.\d+)?)m)?\s*(?:(\d+(?:\.\d+)?)s)?\s*", text
+    )
+    if not text.strip() or m is None or not any(m.groups()):
+        raise UserError(f"--time-limit {text!r}: give a duration such as 2h, 90m or 1h30m")
+    h, mi, sec = (float(g) if g else 0.0 for g in m.groups())
+    seconds = 3600 * h + 60 * mi + sec
+    if seconds <= 0:
+        raise UserError(f"--time-limit {text!r}: must be more than zero")
+    return seconds
 
 
 def _cells_table(cells: dict[str, dict]):
@@ -91,6 +107,12 @@ def study(
     status: bool = typer.Option(
         False, "--status", help="show the study directory's state and exit (runs nothing)"
     ),
+    time_limit: str = typer.Option(
+        None,
+        "--time-limit",
+        help="start no cell that would not finish within this time from now, going by the "
+        "done cells of its configuration (2h, 90m, 1h30m); the rest stay pending",
+    ),
 ) -> None:
     """Run a grid end to end: datasets, training, sweeps, report; resumable."""
     from rich.live import Live
@@ -111,6 +133,7 @@ def study(
         raise UserError(f"unknown executor '{executor}': local or ray")
     if workers is not None and workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
+    deadline = None if time_limit is None else time.time() + parse_duration(time_limit)
     s = load_study(name)
     chosen = {c.name for c in select_cells(s, env)}
     target = out_dir or default_study_dir(s.name)
@@ -172,19 +195,36 @@ def study(
                 live=lambda c: live.update(_cells_table(c)),
                 envs=env,
                 workers=workers,
+                deadline=deadline,
             )
     else:  # a log file: one line per cell that finishes or fails, as it happens
         cells = run_study(
-            s, target, executor, address, live=_cell_logger(), envs=env, workers=workers
+            s,
+            target,
+            executor,
+            address,
+            live=_cell_logger(),
+            envs=env,
+            workers=workers,
+            deadline=deadline,
         )
     rep = write_study_report(s, target)
-    failed = [k for k, c in cells.items() if k in chosen and c.get("status") != "done"]
+    # with a time limit, the cells it did not start stay pending: not failures
+    held = [k for k in chosen if deadline is not None and cells[k].get("status") == "pending"]
+    failed = [
+        k for k, c in cells.items() if k in chosen and c.get("status") != "done" and k not in held
+    ]
     if rep is not None:
         err.print(f"report: {rep / 'report.md'}")
+    if held:
+        err.print(
+            f"time limit {time_limit}: {len(held)} cells not started (none would finish in "
+            "the time left); the same command without it goes on"
+        )
     for k in failed:
         err.print(f"[red]failed[/] {k}: {cells[k].get('error')}")
     done = sum(c.get("status") == "done" for c in cells.values())
     n = len(chosen)
-    err.print(f"{n - len(failed)}/{n} cells done ({done}/{len(cells)} in the study)")
+    err.print(f"{n - len(failed) - len(held)}/{n} cells done ({done}/{len(cells)} in the study)")
     if failed:
         raise typer.Exit(1)

@@ -28,36 +28,68 @@ def _exit_with_parent(parent: int) -> None:
 
 
 def local_executor(
-    jobs: list[Job], threads: int, on_event: Callable, workers: int | None = None
-) -> None:
+    jobs: list[Job],
+    threads: int,
+    on_event: Callable,
+    workers: int | None = None,
+    fits: Callable[[Job], bool] | None = None,
+) -> list[Job]:
     """Cells in parallel processes: `workers` at once, by default as many as the cores
-    allow at `threads` each."""
+    allow at `threads` each. With `fits`, a cell starts only when fits(job) says it still
+    can (a time limit): a worker that frees takes the first cell in order that fits, and the
+    cells none of which fits any more are not started. Returns those (the study's pending)."""
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
     from multiprocessing import get_context
 
     if not jobs:
-        return
+        return []
     if workers is None:
         workers = (os.cpu_count() or 1) // threads
     workers = max(1, min(len(jobs), workers))
+    todo = list(jobs)
+
+    def next_job() -> Job | None:
+        for i, job in enumerate(todo):
+            if fits is None or fits(job):
+                return todo.pop(i)
+        return None
+
+    def held() -> list[Job]:
+        for job in todo:
+            on_event(job.cell, {"status": "pending"})
+        return todo
+
     if workers == 1:
-        for job in jobs:
+        while (job := next_job()) is not None:
             on_event(job.cell, {"status": "running"})
             on_event(job.cell, cells.run_cell(job))
-        return
+        return held()
     ctx = get_context("spawn")
     started = ctx.Queue()  # workers put their pid when they start, a cell's name when they begin it
     pool = ProcessPoolExecutor(
         workers, mp_context=ctx, initializer=_init_worker, initargs=(os.getpid(), started)
     )
     pids: set[int] = set()
+    futures: dict = {}
+    pending: set = set()
+
+    def submit() -> None:  # fill the free workers
+        while len(pending) < workers and (job := next_job()) is not None:
+            try:
+                f = pool.submit(_announced, cells.run_cell, job)
+            except BrokenProcessPool:  # a worker died: no cell can start in this pool
+                for j in [job, *todo]:
+                    on_event(j.cell, _DIED)
+                todo.clear()
+                return
+            futures[f] = job.cell
+            pending.add(f)
+
     try:
-        futures = {}
         for job in jobs:
-            futures[pool.submit(_announced, cells.run_cell, job)] = job.cell
             on_event(job.cell, {"status": "queued"})
-        pending = set(futures)
+        submit()
         while pending:
             finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
             _drain(started, futures, on_event, pids)
@@ -65,12 +97,10 @@ def local_executor(
                 try:
                     result = f.result()
                 except BrokenProcessPool:  # a worker died (killed, out of memory): pool gone
-                    result = {
-                        "status": "failed",
-                        "error": "its worker process died before the "
-                        "cell finished; run the study again to retry it",
-                    }
+                    result = _DIED
                 on_event(futures[f], result)
+            if finished:
+                submit()
     except BaseException:
         # SIGTERM (SystemExit) or Ctrl-C: stop now. Leaving the pool's `with` would wait for
         # the running cells to finish, and run every queued one, before the study exits.
@@ -83,8 +113,13 @@ def local_executor(
         raise
     pool.shutdown()
     started.close()
+    return held()
 
 
+_DIED = {
+    "status": "failed",
+    "error": "its worker process died before the cell finished; run the study again to retry it",
+}
 _STARTED = None  # in a worker: the queue that tells the study process a cell has begun
 
 

@@ -24,7 +24,7 @@ from dtbench.study.cells import Job, cell_job, finished_cell, needs_dataset
 from dtbench.study.consistency import check_data, check_precision
 from dtbench.study.executors import local_executor, ray_executor
 from dtbench.study.spec import Cell, Study
-from dtbench.study.state import StateFile, lock_study
+from dtbench.study.state import StateFile, cell_estimates, lock_study
 
 
 def dataset_path(out: Path, key: str) -> Path:
@@ -108,21 +108,28 @@ def run_study(
     live=None,
     envs: list[str] | None = None,
     workers: int | None = None,
+    deadline: float | None = None,
 ) -> dict[str, dict]:
-    """The study's cells (those of `envs` only, when given); returns every cell's state."""
+    """The study's cells (those of `envs` only, when given); returns every cell's state.
+    With `deadline` (a time.time()), no cell starts that would not finish by then, going by
+    `time_limit_fits`; those stay pending (local executor only)."""
     out = Path(out)
     chosen = select_cells(study, envs)
     if workers is not None and workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
+    if deadline is not None and executor != "local":
+        raise UserError("--time-limit works with the local executor only")
     (out / "runs").mkdir(parents=True, exist_ok=True)
     lock = lock_study(out)  # another study on this directory is refused
     try:
-        return _run_locked(study, out, chosen, executor, address, live, workers)
+        return _run_locked(study, out, chosen, executor, address, live, workers, deadline)
     finally:
         lock.close()
 
 
-def _run_locked(study, out, chosen, executor, address, live, workers) -> dict[str, dict]:
+def _run_locked(
+    study, out, chosen, executor, address, live, workers, deadline=None
+) -> dict[str, dict]:
     if Path(study.source).resolve() != (out / "study.toml").resolve():
         shutil.copyfile(study.source, out / "study.toml")
     state = StateFile(out, study, now={c.name for c in chosen})
@@ -149,12 +156,33 @@ def _run_locked(study, out, chosen, executor, address, live, workers) -> dict[st
     needed = {Path(j.dataset).stem for j in jobs if needs_dataset(j)}
     check_data(cells, prepare_datasets(study, out, needed=needed, state=state))
     if executor == "local":
-        local_executor(jobs, study.threads_per_cell, on_event, workers)
+        fits = None if deadline is None else time_limit_fits(out, state, deadline)
+        local_executor(jobs, study.threads_per_cell, on_event, workers, fits)
     elif executor == "ray":
         ray_executor(jobs, study.threads_per_cell, on_event, address)
     else:
         raise UserError(f"unknown executor '{executor}': local or ray")
     return state.cells
+
+
+def time_limit_fits(out: Path, state: StateFile, deadline: float, clock=time.time):
+    """fits(job): whether the job's cell, started now, is expected to finish by `deadline`.
+    Its expected seconds are `cell_estimates`' (the done cells of its configuration, less
+    what a started cell has trained), read afresh at each start so that every cell that
+    finishes counts; a cell with no done cell of its configuration counts as the longest
+    expected cell, and when no cell has one, cells start (their cost cannot be known)."""
+
+    def fits(job: Job) -> bool:
+        each = cell_estimates(out, state.cells)
+        s = each.get(job.cell)
+        if s is None:
+            known = [v for v in each.values() if v is not None]
+            if not known:
+                return True
+            s = max(known)
+        return clock() + s <= deadline
+
+    return fits
 
 
 def order_jobs(jobs: list[Job], on_event: Callable) -> list[Job]:

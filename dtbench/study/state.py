@@ -108,14 +108,9 @@ def study_status(out: Path) -> dict[str, Any]:
         for c in cells.values():
             if c.get("status") in STALE:
                 c["status"] = "pending"
-    trained: dict[str, int] = {}  # the step each unfinished cell's run has reached
-    for name, c in cells.items():  # a cell the pool is on shows as queued: read its run
-        metrics = out / "runs" / name / "metrics.csv"
-        if c.get("status") != "done" and metrics.is_file():
-            lines = metrics.read_text().strip().splitlines()
-            if len(lines) > 1 and lines[-1].split(",")[0].isdigit():
-                trained[name] = int(lines[-1].split(",")[0])
-                c["resumed"] = f"trained to step {trained[name]}"
+    trained = trained_steps(out, cells)
+    for name, step in trained.items():  # a cell the pool is on shows as queued: say how far
+        cells[name]["resumed"] = f"trained to step {step}"
     counts: dict[str, int] = {}
     for c in cells.values():
         counts[c.get("status", "pending")] = counts.get(c.get("status", "pending"), 0) + 1
@@ -138,38 +133,67 @@ def study_status(out: Path) -> dict[str, Any]:
     }
 
 
-def _time_left(out: Path, cells: dict[str, dict], trained: dict[str, int]) -> dict[str, dict]:
-    """Per env, its unfinished cells ("cells") and the core-seconds they still need ("s"):
-    each the median training + sweep seconds of the done cells of its configuration (the
-    cell name less dataset and seed) in its env where it has some (episode lengths, and the
-    kind of machine an env is made on, differ between envs), else in any env, less the part
-    of a started cell's training already done; and how many have no done cell of their
-    configuration to go by ("unknown", not in "s")."""
+def trained_steps(out: Path, cells: dict[str, dict]) -> dict[str, int]:
+    """The step each unfinished cell's run has reached (the last row of its metrics.csv),
+    for the cells whose run has begun."""
+    trained: dict[str, int] = {}
+    for name, c in cells.items():
+        metrics = out / "runs" / name / "metrics.csv"
+        if c.get("status") != "done" and metrics.is_file():
+            lines = metrics.read_text().strip().splitlines()
+            if len(lines) > 1 and lines[-1].split(",")[0].isdigit():
+                trained[name] = int(lines[-1].split(",")[0])
+    return trained
+
+
+def cell_estimates(
+    out: Path, cells: dict[str, dict], trained: dict[str, int] | None = None
+) -> dict[str, float | None]:
+    """Each unfinished cell's expected seconds: the median training + sweep seconds of the
+    done cells of its configuration (the cell name less dataset and seed) in its env where
+    it has some (episode lengths, and the kind of machine an env is made on, differ between
+    envs), else in any env, less the part of a started cell's training already done
+    (`trained`, as `trained_steps` gives it); None for a cell with no done cell of its
+    configuration to go by."""
     import statistics
 
+    trained = trained_steps(out, cells) if trained is None else trained
     cost: dict = {}  # (env, config) and config alone -> each done cell's seconds
     for name, c in cells.items():
         if c.get("status") == "done" and c.get("train_s"):
             parts = name_parts(name)
             for key in (parts, parts[1]):
                 cost.setdefault(key, []).append(c["train_s"] + c.get("sweep_s", 0.0))
-    left: dict[str, dict] = {}
+    each: dict[str, float | None] = {}
     for name, c in cells.items():
         if c.get("status") == "done":
             continue
         parts = name_parts(name)
-        env = left.setdefault(parts[0], {"cells": 0, "s": 0.0, "unknown": 0})
-        env["cells"] += 1
         key = parts if parts in cost else parts[1]
         if key not in cost:
-            env["unknown"] += 1
+            each[name] = None
             continue
-        each = statistics.median(cost[key])
+        s = statistics.median(cost[key])
         if name in trained:  # a started cell: the share of its steps still to train
             try:
                 steps = read_json(out / "runs" / name / "run.json")["config"]["steps"]
-                each *= 1.0 - min(1.0, trained[name] / steps)
+                s *= 1.0 - min(1.0, trained[name] / steps)
             except (OSError, KeyError, TypeError, ZeroDivisionError, UserError):
                 pass
-        env["s"] += each
+        each[name] = s
+    return each
+
+
+def _time_left(out: Path, cells: dict[str, dict], trained: dict[str, int]) -> dict[str, dict]:
+    """Per env, its unfinished cells ("cells") and the core-seconds they still need ("s"),
+    each cell's as `cell_estimates` has it; and how many have no done cell of their
+    configuration to go by ("unknown", not in "s")."""
+    left: dict[str, dict] = {}
+    for name, s in cell_estimates(out, cells, trained).items():
+        env = left.setdefault(name_parts(name)[0], {"cells": 0, "s": 0.0, "unknown": 0})
+        env["cells"] += 1
+        if s is None:
+            env["unknown"] += 1
+        else:
+            env["s"] += s
     return left
