@@ -752,6 +752,11 @@ def test_time_limit_fits_goes_by_the_done_cells_of_each_configuration(tmp_path):
     (run / "metrics.csv").write_text("step,loss\n100,1\n300,1\n")
     state = SimpleNamespace(cells=cells)
     now = 1000.0
+    # without a checkpoint the run trains again from step 0: its full 100 s
+    assert not time_limit_fits(tmp_path, state, now + 30, clock=lambda: now)(
+        SimpleNamespace(cell="hopper-medium__dt__seed2")
+    )
+    (run / "checkpoint.pt").write_bytes(b"")
 
     def fits(left):
         f = time_limit_fits(tmp_path, state, deadline=now + left, clock=lambda: now)

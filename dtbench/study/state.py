@@ -135,11 +135,18 @@ def study_status(out: Path) -> dict[str, Any]:
 
 def trained_steps(out: Path, cells: dict[str, dict]) -> dict[str, int]:
     """The step each unfinished cell's run has reached (the last row of its metrics.csv),
-    for the cells whose run has begun."""
+    for the cells whose run has begun and holds what it goes on from (a checkpoint, or the
+    final weights of a run that only lacks a sweep). A run without either, as a fresh clone
+    or a lost machine leaves it, trains again from step 0: it is not counted."""
+    from dtbench.train.rundir import CHECKPOINT, WEIGHTS
+
     trained: dict[str, int] = {}
     for name, c in cells.items():
-        metrics = out / "runs" / name / "metrics.csv"
-        if c.get("status") != "done" and metrics.is_file():
+        run = out / "runs" / name
+        metrics = run / "metrics.csv"
+        if c.get("status") == "done" or not metrics.is_file():
+            continue
+        if (run / CHECKPOINT).is_file() or (run / WEIGHTS).is_file():
             lines = metrics.read_text().strip().splitlines()
             if len(lines) > 1 and lines[-1].split(",")[0].isdigit():
                 trained[name] = int(lines[-1].split(",")[0])
