@@ -787,7 +787,8 @@ def test_a_time_limit_leaves_the_cells_that_do_not_fit_pending(cli, tmp_path):
         p.write_text(json.dumps(doc))
     more = tmp_path / "more.toml"
     more.write_text(study.read_text().replace("seeds = [0]", "seeds = [0, 1]"))
-    r = cli("study", more, "--out", out, "--workers", 1, "--time-limit", "59m")
+    shutil.rmtree(out / "report")
+    r = cli("study", more, "--out", out, "--workers", 1, "--time-limit", "59m", "--no-report")
     assert r.code == 0, r.err
     assert "2 cells not started" in r.err and "2/4 cells done" in r.err
     state = json.loads((out / "study.json").read_text())["cells"]
@@ -796,8 +797,10 @@ def test_a_time_limit_leaves_the_cells_that_do_not_fit_pending(cli, tmp_path):
         "hopper-random__ddt__seed1": "pending",
     }
     assert not (out / "runs" / "hopper-random__dt__seed1").exists()
+    assert not (out / "report").exists() and "report:" not in r.err  # --no-report
     r = cli("study", more, "--out", out, "--workers", 1, "--time-limit", "2h")
     assert r.code == 0 and "not started" not in r.err
+    assert (out / "report" / "report.md").is_file()
     assert all(
         c["status"] == "done"
         for c in json.loads((out / "study.json").read_text())["cells"].values()

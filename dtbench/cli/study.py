@@ -113,6 +113,12 @@ def study(
         help="start no cell that would not finish within this time from now, going by the "
         "done cells of its configuration (2h, 90m, 1h30m); the rest stay pending",
     ),
+    report: bool = typer.Option(
+        True,
+        "--report/--no-report",
+        help="write the study's report at the end (--no-report: a study run over many "
+        "sessions, reported once with dtbench report)",
+    ),
 ) -> None:
     """Run a grid end to end: datasets, training, sweeps, report; resumable."""
     from rich.live import Live
@@ -208,7 +214,7 @@ def study(
             workers=workers,
             deadline=deadline,
         )
-    rep = write_study_report(s, target)
+    rep = write_study_report(s, target) if report else None
     # with a time limit, the cells it did not start stay pending: not failures
     held = [k for k in chosen if deadline is not None and cells[k].get("status") == "pending"]
     failed = [
