@@ -311,6 +311,12 @@ def test_claims_1_and_2_keep_the_v1_rules():
     )
     assert verdict(no, claims._follows) == "does not reproduce"
     assert verdict(no, claims._half_max) == "does not reproduce"
+    # the same curves from one training seed: no reading, whatever the point estimates say
+    no.b["n_seeds"] = 1
+    assert verdict(no, claims._follows) == "inconclusive (one seed)"
+    assert verdict(no, claims._half_max) == "inconclusive (one seed)"
+    yes.b["n_seeds"] = 2
+    assert verdict(yes, claims._follows) == "reproduces"
 
 
 # --- the script ---------------------------------------------------------------------------

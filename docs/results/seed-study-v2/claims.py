@@ -237,12 +237,23 @@ def spread_ratio(rows_a: list, rows_b: list) -> tuple[float, float, float]:
 # (evidence, verdict), or None when a cell it needs has not run.
 
 
+def _one_seed(t: Tables, ds: str, got):
+    """v1's rules for claims 1 and 2 read point estimates where an interval is missing; a
+    DT curve of one training seed (the report's n_seeds) is no reading: inconclusive, as
+    every other rule says without intervals across seeds."""
+    r = t.curve(ds, "dt")
+    if got is not None and r is not None and "n_seeds" in r and r.n_seeds < 2:
+        return got[0], "inconclusive (one seed)"
+    return got
+
+
 def _follows(t: Tables, env: str):
-    return v1._follows_on_medium_replay(t.b, t.c, env)  # reads the cell "dt K=20"
+    got = v1._follows_on_medium_replay(t.b, t.c, env)  # reads the cell "dt K=20"
+    return _one_seed(t, f"{env}-medium-replay", got)
 
 
 def _half_max(t: Tables, env: str):
-    return v1._boundary_at_half(t.b, t.c, env)
+    return _one_seed(t, f"{env}-medium-expert", v1._boundary_at_half(t.b, t.c, env))
 
 
 def _medium_like_bc(t: Tables, env: str):
