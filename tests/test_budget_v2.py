@@ -111,3 +111,18 @@ def test_the_grid_cost_counts_every_cell_and_grows_with_the_budget():
     assert c6 == c12 == n and h6 < h12 < 2 * h6  # training doubles, sweeps do not
     r, per = cost.rates()
     assert r["ddt"] > r["dt"] > r["gated"] and per > 0  # measured: DDT is the cheaper
+
+
+def test_the_scripts_refuse_bad_arguments_with_their_usage_line(tmp_path):
+    import subprocess
+    import sys
+
+    for script in ("budget.py", "context.py"):
+        for args in ([], [str(tmp_path), "--figure"], [str(tmp_path), str(tmp_path)]):
+            r = subprocess.run(
+                [sys.executable, str(PATH.with_name(script)), *args],
+                capture_output=True,
+                text=True,
+            )
+            assert r.returncode == 2 and r.stdout == "", (script, args, r.stderr)
+            assert r.stderr.strip().count("\n") == 0 and r.stderr.startswith("usage:")

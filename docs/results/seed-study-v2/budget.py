@@ -171,10 +171,13 @@ def cli(main, script: str) -> None:
     fig = None
     if "--figure" in args:
         i = args.index("--figure")
-        fig = Path(args[i + 1])
+        fig = Path(args[i + 1]) if i + 1 < len(args) else None
         del args[i : i + 2]
+        if fig is None:
+            args = []  # --figure without its file: the usage line below
     if len(args) != 1:
-        sys.exit(f"usage: {script} REPORT_DIR [--figure OUT.png]")
+        print(f"usage: {script} REPORT_DIR [--figure OUT.png]", file=sys.stderr)
+        sys.exit(2)
     report_dir(args[0], script)
     print(main(Path(args[0]), fig=fig))
 
