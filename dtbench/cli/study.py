@@ -225,7 +225,7 @@ def study(
     if held:
         err.print(
             f"time limit {time_limit}: {len(held)} cells not started (none would finish in "
-            "the time left); the same command without it goes on"
+            "the time left); run the study again to go on"
         )
     for k in failed:
         err.print(f"[red]failed[/] {k}: {cells[k].get('error')}")
