@@ -528,3 +528,22 @@ def test_context_figure_draws_only_the_datasets_whose_cells_vary_k(tmp_path):
     assert paths and all(p.is_file() for p in paths)
     one_k = scores[scores.dataset == "walker2d-medium"]  # K differs between models only
     assert context_figure(one_k.assign(context=[20, 40]), tmp_path / "none") == []
+
+
+def test_figures_leave_out_kept_checkpoints_that_have_their_final_curve():
+    """A study keeping checkpoints has three curves a cell; the figures draw the final one
+    (the checkpoints table has the others), and a checkpoint curve without it stays."""
+    from types import SimpleNamespace
+
+    from dtbench.report.plots import final_only
+
+    def curve(ds, **config):
+        return SimpleNamespace(dataset=ds, config={"model": "dt", "context": 20, **config})
+
+    a = curve("hopper-medium")
+    a3k = curve("hopper-medium", weights="step 3000")
+    b3k = curve("hopper-medium", weights="step 3000", residual="gated")  # no final twin
+    other = curve("walker2d-medium", weights="step 3000")  # another dataset's final is no twin
+    w = curve("walker2d-medium")
+    assert final_only([a, a3k, b3k, w]) == [a, b3k, w]
+    assert final_only([a, other]) == [a, other]

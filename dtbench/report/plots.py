@@ -52,9 +52,32 @@ def _band(c: Curve) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return per_seed.mean(0), lo, hi
 
 
+def final_only(curves: list[Curve]) -> list[Curve]:
+    """The curves a figure draws: a kept checkpoint's curve (its config says "weights") is
+    left out where the same cell's final-weights curve is there (the report's checkpoints
+    table has it); one with no final twin stays."""
+
+    def key(c) -> tuple:
+        return c.dataset, tuple(sorted((k, str(v)) for k, v in c.config.items() if k != "weights"))
+
+    finals = {key(c) for c in curves if "weights" not in c.config}
+    return [c for c in curves if "weights" not in c.config or key(c) not in finals]
+
+
+LEGEND_INSIDE = 8  # entries a panel's legend holds inside its axes; more go beside it
+
+
+def _legend(ax) -> None:
+    if len(ax.get_legend_handles_labels()[1]) <= LEGEND_INSIDE:
+        ax.legend(fontsize=7, loc="upper left")
+    else:  # a study's many configurations would cover the axes
+        ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
+
+
 def response_figure(curves: list[Curve], boundaries: dict, out: Path) -> list[Path]:
     """Achieved vs target (normalized), one panel per dataset: the DT paper's Fig. 7 with the
     oracle and dataset-best lines, CI bands, and each saturating curve's boundary g*."""
+    curves = final_only(curves)
     datasets = sorted({c.dataset for c in curves})
     fig, axes = _grid(len(datasets))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -81,7 +104,7 @@ def response_figure(curves: list[Curve], boundaries: dict, out: Path) -> list[Pa
         ax.set_xlabel("target return (normalized)")
         ax.set_ylabel("achieved return (normalized)")
         ax.grid(alpha=0.25)
-        ax.legend(fontsize=7, loc="upper left")
+        _legend(ax)
     fig.suptitle(
         "Achieved vs target return (dashed verticals: boundary g*, shaded: its 95% CI)", fontsize=10
     )
@@ -89,6 +112,7 @@ def response_figure(curves: list[Curve], boundaries: dict, out: Path) -> list[Pa
 
 
 def loss_figure(curves: list[Curve], out: Path) -> list[Path]:
+    curves = final_only(curves)  # a kept checkpoint's run is its final curve's: same losses
     datasets = sorted({c.dataset for c in curves})
     fig, axes = _grid(len(datasets))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -114,7 +138,7 @@ def loss_figure(curves: list[Curve], out: Path) -> list[Path]:
         ax.set_yscale("log")
         ax.grid(alpha=0.25)
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
+            _legend(ax)
     fig.suptitle("Training loss (one line per seed)", fontsize=10)
     if not drew:
         plt.close(fig)
