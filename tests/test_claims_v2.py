@@ -18,7 +18,7 @@ LABEL = {
     "ddt linear head": "ddt K=20 (head=1)",
     "dt K=1 matched": "dt K=1 (match_targets=20)",
     "bc": "bc K=20",
-    "rvs": "rvs K=1 (mlp_width=1024, mlp_layers=2)",
+    "rvs": "rvs (mlp_width=1024, mlp_layers=2)",
     "edt": "edt K=20",
     "dt sinusoidal": "dt K=20 (ts=sinusoidal)",
     "dt gated": "dt K=20 (res=gated)",
@@ -328,7 +328,11 @@ def test_roles_resolve_to_one_label_or_none_and_refuse_ambiguity():
         assert claims.resolve(labels, role) == LABEL[role]
     assert claims.resolve({"dt K=20"}, "edt") is None
     with pytest.raises(SystemExit, match="several"):
-        claims.resolve({"rvs K=1 (a=1)", "rvs K=1 (a=2)"}, "rvs")
+        claims.resolve({"rvs (a=1)", "rvs (a=2)"}, "rvs")
+    # RvS reads no history: labelled without K, and with K=20 in reports written before
+    assert claims.resolve({"rvs", "rvs (weights=step 3000)", "dt K=20"}, "rvs") == "rvs"
+    assert claims.resolve({"rvs K=20", "rvs K=20 (weights=step 6000)"}, "rvs") == "rvs K=20"
+    assert claims.parse_label("dt K=1 (match_targets=20)") == ("dt", 1, {"match_targets": "20"})
 
 
 def test_claims_script_on_a_real_report(tmp_path):

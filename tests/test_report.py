@@ -157,7 +157,7 @@ def test_html_is_self_contained(tmp_path):
 
 
 def test_report_cli_on_smoke_runs(cli, smoke_runs, tmp_path):
-    for model in ("dt", "ddt"):
+    for model in ("dt", "ddt", "rvs"):
         r = cli(
             "sweep-rtg",
             smoke_runs[model],
@@ -171,10 +171,12 @@ def test_report_cli_on_smoke_runs(cli, smoke_runs, tmp_path):
             tmp_path / "sweeps" / model,
         )
         assert r.code == 0, r.err
+    assert "rvs on Hopper" in " ".join(r.out.split())  # RvS reads no history: no K
     r = cli(
         "report",
         tmp_path / "sweeps" / "dt",
         tmp_path / "sweeps" / "ddt",
+        tmp_path / "sweeps" / "rvs",
         smoke_runs["bc"],
         "--out",
         tmp_path / "rep",
@@ -186,6 +188,8 @@ def test_report_cli_on_smoke_runs(cli, smoke_runs, tmp_path):
     assert (tmp_path / "rep" / "figures" / "loss.png").is_file()  # runs found via the protocol
     cost = pd.read_csv(tmp_path / "rep" / "tables" / "cost.csv")
     assert cost["parameters"].notna().all()
+    labels = set(pd.read_csv(tmp_path / "rep" / "tables" / "scores.csv").label)
+    assert labels == {"dt K=5", "ddt K=5", "rvs"}, labels
     r = cli("report", tmp_path / "sweeps" / "dt", "--out", tmp_path / "rep")
     assert r.code == 2 and "--force" in r.err
 

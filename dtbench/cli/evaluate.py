@@ -34,6 +34,7 @@ def sweep_rtg(
     from dtbench.evaluate.sweep import run_sweep
     from dtbench.evaluate.sweepdir import write_sweep
     from dtbench.fsutil import check_out_path
+    from dtbench.models.config import model_label
     from dtbench.train.rundir import read_run
 
     check_seed(seed)
@@ -74,7 +75,7 @@ def sweep_rtg(
         for r in s.table.itertuples()
     ]
     title = (
-        f"{p['model']} K={p['context']} on {p['env_id']} {p['dataset_level']} "
+        f"{model_label(p['model'], p['context'])} on {p['env_id']} {p['dataset_level']} "
         f"({episodes} episodes per target)"
     )
     cols = ["target", "norm.", "achieved", "95% CI", "normalized", "length"]

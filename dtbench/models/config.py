@@ -6,6 +6,13 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 MODEL_NAMES = ("dt", "ddt", "bc", "rvs", "edt")  # built-ins; plugins: models/registry.py
+NO_HISTORY = ("rvs",)  # built-ins whose policy reads the current step only: no K in labels
+
+
+def model_label(model: str, context: int) -> str:
+    """How tables and titles name a model: "dt K=20"; a model that reads no history
+    ("rvs") goes without K, which it would only be fed and ignore."""
+    return model if model in NO_HISTORY else f"{model} K={context}"
 
 
 def known_model(name: str) -> bool:

@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from dtbench.envs import get_env
+from dtbench.models.config import model_label
 from dtbench.report.inputs import Inputs, Item
 
 # how a run ran, not what it learned: never part of a cell
@@ -110,7 +111,8 @@ def _key(it: Item) -> str:
 def _labels(curves: list[Curve]) -> None:
     """Label each curve by model, K and each setting in which it differs from the most
     common value among the report's curves (ties: the lowest), so labels are unique and
-    the usual configuration reads plainly ("bc K=20", "bc K=20 (top%=10)")."""
+    the usual configuration reads plainly ("bc K=20", "bc K=20 (top%=10)"; "rvs", which
+    reads no history, without K)."""
     from collections import Counter
 
     keys = sorted({k for c in curves for k in c.config} - set(ALWAYS))
@@ -127,7 +129,7 @@ def _labels(curves: list[Curve]) -> None:
             and json.dumps(c.config[k], sort_keys=True) != ref
             and not _model_specific_default(c, k)
         ]
-        base = f"{c.model} K={c.config.get('context', c.p['context'])}"
+        base = model_label(c.model, c.config.get("context", c.p["context"]))
         c.label = base + (f" ({', '.join(extra)})" if extra else "")
 
 

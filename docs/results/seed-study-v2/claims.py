@@ -71,11 +71,13 @@ EDT_GAIN = {"hopper": 89.4 - 82.7}  # Wu et al. 2023, medium-replay, EDT − DT
 
 
 def parse_label(label: str) -> tuple[str, int, dict[str, str]]:
-    m = re.fullmatch(r"(\S+) K=(\d+)(?: \((.*)\))?", label)
+    """(model, K, extras) of "dt K=20 (res=gated)"; a model that reads no history is labelled
+    without K ("rvs (weights=step 3000)"; K = -1), as reports before that labelled it K=20."""
+    m = re.fullmatch(r"(\S+)(?: K=(\d+))?(?: \((.*)\))?", label)
     if m is None:
         return label, -1, {}
     extras = dict(kv.split("=", 1) for kv in m.group(3).split(", ")) if m.group(3) else {}
-    return m.group(1), int(m.group(2)), extras
+    return m.group(1), int(m.group(2) or -1), extras
 
 
 def resolve(labels, role: str) -> str | None:
