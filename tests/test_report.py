@@ -518,20 +518,58 @@ def test_protocol_names_the_precision_of_each_env_and_cells_that_mix_two(tmp_pat
 
 
 def test_context_figure_draws_only_the_datasets_whose_cells_vary_k(tmp_path):
+    """A family is the cells that differ in K only; an exposure-matched family takes the plain
+    cell of its K as that K's point; kept checkpoints with a final twin are left out."""
     import warnings
+    from types import SimpleNamespace
 
-    from dtbench.report.plots import context_figure
+    from dtbench.report.plots import _context_families, context_figure
 
-    rows = [("hopper-medium-replay", "dt", k, 50.0 + k) for k in (5, 20)]
-    rows += [("walker2d-medium", "dt", 20, 60.0), ("walker2d-medium", "bc", 20, 61.0)]
-    scores = pd.DataFrame(rows, columns=["dataset", "family", "context", "score_mean"])
-    scores["score_std"] = 1.0
+    def cell(ds, model, k, label, **config):
+        config = {"model": model, "context": k, "match_targets": 0, **config}
+        return SimpleNamespace(dataset=ds, config=config, label=label)
+
+    mr, wm = "hopper-medium-replay", "walker2d-medium"
+    dt20 = cell(mr, "dt", 20, "dt K=20")
+    curves = [
+        cell(mr, "dt", 5, "dt K=5"),
+        dt20,
+        cell(mr, "dt", 5, "dt K=5 (weights=step 3000)", weights="step 3000"),
+        cell(mr, "dt", 20, "dt K=20 (weights=step 3000)", weights="step 3000"),
+        cell(mr, "dt", 1, "dt K=1 (match_targets=20)", match_targets=20),
+        cell(mr, "dt", 40, "dt K=40 (match_targets=20)", match_targets=20),
+        cell(mr, "dt", 20, "dt K=20 (res=gated)", residual="gated"),  # not the matched K=20
+        cell(wm, "dt", 20, "dt K=20"),
+        cell(wm, "bc", 20, "bc K=20"),
+    ]
+    fams = [
+        sorted((c.config["context"], c.label) for c in v)
+        for v in _context_families(curves).values()
+        if len(v) >= 2
+    ]
+    assert sorted(fams) == [
+        [(1, "dt K=1 (match_targets=20)"), (20, "dt K=20"), (40, "dt K=40 (match_targets=20)")],
+        [(5, "dt K=5"), (20, "dt K=20")],
+    ]
+    scores = pd.DataFrame(
+        [
+            {
+                "dataset": c.dataset,
+                "label": c.label,
+                "family": c.label.replace(f" K={c.config['context']}", ""),
+                "context": c.config["context"],
+                "score_mean": 50.0 + c.config["context"],
+                "score_std": 1.0,
+            }
+            for c in curves
+        ]
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # an axis without a curve warns at its legend
-        paths = context_figure(scores, tmp_path)
+        paths = context_figure(curves, scores, tmp_path)
     assert paths and all(p.is_file() for p in paths)
-    one_k = scores[scores.dataset == "walker2d-medium"]  # K differs between models only
-    assert context_figure(one_k.assign(context=[20, 40]), tmp_path / "none") == []
+    one_k = [c for c in curves if c.dataset == wm]  # K differs between models only
+    assert context_figure(one_k, scores, tmp_path / "none") == []
 
 
 def test_figures_leave_out_kept_checkpoints_that_have_their_final_curve():

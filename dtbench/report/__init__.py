@@ -364,7 +364,7 @@ def write_report(r: Report, out: Path, force: bool = False) -> Path:
         for paths in (
             response_figure(r.curves, r.by_label, tmp / "figures"),
             loss_figure(r.curves, tmp / "figures"),
-            context_figure(r.scores, tmp / "figures"),
+            context_figure(r.curves, r.scores, tmp / "figures"),
             profile_figure(r.aggregate_scores, tmp / "figures") if r.aggregate_scores else [],
         ):
             if paths:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import matplotlib
@@ -146,31 +147,73 @@ def loss_figure(curves: list[Curve], out: Path) -> list[Path]:
     return _save(fig, out, "loss")
 
 
-def context_figure(scores, out: Path) -> list[Path]:
-    """Score against context length K for each model, per dataset (only when K varies)."""
-    varies = scores.groupby(["dataset", "family"])["context"].transform("nunique") >= 2
-    scores = scores[varies]  # the families (the same cell but for K) that vary K
+def _context_families(curves: list[Curve]) -> dict[tuple[str, str], list[Curve]]:
+    """(dataset, family key) -> the cells that differ in K only, final weights where a cell has
+    them. A family exposure-matched to m targets (match_targets = m) takes as its K = m point
+    the plain cell of K = m with otherwise the same settings: at K = m matching changes no
+    batch (round(batch · m / m) = batch), so that cell is the same experiment."""
+
+    def key(c, drop=()) -> str:
+        skip = {"context", *drop}
+        return json.dumps({k: v for k, v in c.config.items() if k not in skip}, default=str)
+
+    curves = final_only(curves)
+    fams: dict[tuple[str, str], list[Curve]] = {}
+    for c in curves:
+        fams.setdefault((c.dataset, key(c)), []).append(c)
+    for c in curves:
+        m = c.config.get("match_targets") or 0
+        if not m:
+            continue
+        plain_key = key(c, ("match_targets",))
+        fam = fams[(c.dataset, key(c))]
+        for p in curves:
+            if (
+                p.dataset == c.dataset
+                and not p.config.get("match_targets")
+                and p.config.get("context") == m
+                and key(p, ("match_targets",)) == plain_key
+                and p not in fam
+            ):
+                fam.append(p)
+    return fams
+
+
+def context_figure(curves: list[Curve], scores, out: Path) -> list[Path]:
+    """Score against context length K per family (cells that differ in K only), per dataset
+    (only where K varies); final weights where a cell has them (`final_only`)."""
     if scores.empty:
         return []
-    datasets = sorted(scores["dataset"].unique())
+    row = {(r.dataset, r.label): r for r in scores.itertuples()}
+    fams = {
+        k: sorted(v, key=lambda c: c.config.get("context", 0))
+        for k, v in _context_families(curves).items()
+        if len({c.config.get("context") for c in v}) >= 2
+        and all((c.dataset, c.label) in row for c in v)
+    }
+    if not fams:
+        return []
+    datasets = sorted({ds for ds, _ in fams})
     fig, axes = _grid(len(datasets))
     for ax, ds in zip(axes, datasets, strict=False):
-        sub = scores[scores.dataset == ds]
-        for family, g in sub.groupby("family"):
-            g = g.sort_values("context")
+        for (d, _), cells in sorted(fams.items()):
+            if d != ds:
+                continue
+            rs = [row[(c.dataset, c.label)] for c in cells]
+            matched = [r for r, c in zip(rs, cells, strict=True) if c.config.get("match_targets")]
             ax.errorbar(
-                g["context"],
-                g["score_mean"],
-                yerr=g["score_std"].fillna(0),
+                [r.context for r in rs],
+                [r.score_mean for r in rs],
+                yerr=[0.0 if not np.isfinite(r.score_std) else r.score_std for r in rs],
                 fmt="-o",
                 capsize=3,
-                label=family,
+                label=(matched or rs)[0].family,
             )
         ax.set_xscale("log", base=2)
         ax.set_title(ds)
         ax.set_xlabel("context length K")
         ax.set_ylabel("normalized score (± std over seeds)")
         ax.grid(alpha=0.25)
-        ax.legend(fontsize=8)
+        _legend(ax)
     fig.suptitle("Context length", fontsize=10)
     return _save(fig, out, "context")
