@@ -159,23 +159,17 @@ def _context_families(curves: list[Curve]) -> dict[tuple[str, str], list[Curve]]
 
     curves = final_only(curves)
     fams: dict[tuple[str, str], list[Curve]] = {}
+    plain: dict[tuple, Curve] = {}  # (dataset, settings but K and matching, K) -> plain cell
     for c in curves:
         fams.setdefault((c.dataset, key(c)), []).append(c)
+        if not c.config.get("match_targets"):
+            plain[(c.dataset, key(c, ("match_targets",)), c.config.get("context"))] = c
     for c in curves:
-        m = c.config.get("match_targets") or 0
-        if not m:
-            continue
-        plain_key = key(c, ("match_targets",))
+        m = c.config.get("match_targets")
+        twin = plain.get((c.dataset, key(c, ("match_targets",)), m)) if m else None
         fam = fams[(c.dataset, key(c))]
-        for p in curves:
-            if (
-                p.dataset == c.dataset
-                and not p.config.get("match_targets")
-                and p.config.get("context") == m
-                and key(p, ("match_targets",)) == plain_key
-                and p not in fam
-            ):
-                fam.append(p)
+        if twin is not None and twin not in fam:
+            fam.append(twin)
     return fams
 
 
