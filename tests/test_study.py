@@ -411,6 +411,30 @@ def test_a_second_study_on_the_same_directory_is_refused(cli, tmp_path):
     assert r.code == 0, r.err
 
 
+def test_the_end_report_is_written_under_the_study_lock(tmp_path, monkeypatch):
+    """The report reads every run folder: another study process must not be able to take the
+    directory and start writing cells until it is written."""
+    import dtbench.study.cells as cells_module
+    import dtbench.study.runner as runner
+    from dtbench.study.state import lock_study
+
+    out, seen = tmp_path / "out", []
+
+    def report(study, where):  # stands in for the report: is the directory still taken?
+        with pytest.raises(UserError, match="in use by another study"):
+            lock_study(where)
+        seen.append(where)
+
+    monkeypatch.setattr(cells_module, "run_cell", _die)  # cells fail fast: no training
+    monkeypatch.setattr(runner, "write_study_report", report)
+    run_study(load_study(str(tiny(tmp_path))), out, report=True)
+    assert seen == [out]
+    lock_study(out).close()  # released once the study returns
+    seen.clear()
+    run_study(load_study(str(tiny(tmp_path))), out)  # report=False: none
+    assert seen == []
+
+
 @pytest.mark.slow
 def test_status_reports_a_study_without_running_it(cli, tmp_path):
     out = tmp_path / "out"

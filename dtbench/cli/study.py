@@ -124,7 +124,7 @@ def study(
     from rich.live import Live
 
     from dtbench.paths import default_study_dir
-    from dtbench.study.runner import run_study, select_cells, write_study_report
+    from dtbench.study.runner import run_study, select_cells
     from dtbench.study.spec import load_study, shipped_studies
     from dtbench.study.state import study_status
 
@@ -202,6 +202,7 @@ def study(
                 envs=env,
                 workers=workers,
                 deadline=deadline,
+                report=report,
             )
     else:  # a log file: one line per cell that finishes or fails, as it happens
         cells = run_study(
@@ -213,8 +214,10 @@ def study(
             envs=env,
             workers=workers,
             deadline=deadline,
+            report=report,
         )
-    rep = write_study_report(s, target) if report else None
+    # written under the study's lock by run_study; none when no cell has finished
+    rep = target / "report" if report and (target / "report" / "report.md").is_file() else None
     # with a time limit, the cells it did not start stay pending: not failures
     held = [k for k in chosen if deadline is not None and cells[k].get("status") == "pending"]
     failed = [

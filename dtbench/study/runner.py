@@ -109,10 +109,13 @@ def run_study(
     envs: list[str] | None = None,
     workers: int | None = None,
     deadline: float | None = None,
+    report: bool = False,
 ) -> dict[str, dict]:
     """The study's cells (those of `envs` only, when given); returns every cell's state.
     With `deadline` (a time.time()), no cell starts that would not finish by then, going by
-    `time_limit_fits`; those stay pending (local executor only)."""
+    `time_limit_fits`; those stay pending (local executor only). With `report`, the study's
+    report is written to out/report at the end, still under the lock, so that no other study
+    process writes cells while the report reads them."""
     out = Path(out)
     chosen = select_cells(study, envs)
     if workers is not None and workers < 1:
@@ -122,7 +125,10 @@ def run_study(
     (out / "runs").mkdir(parents=True, exist_ok=True)
     lock = lock_study(out)  # another study on this directory is refused
     try:
-        return _run_locked(study, out, chosen, executor, address, live, workers, deadline)
+        cells = _run_locked(study, out, chosen, executor, address, live, workers, deadline)
+        if report:
+            write_study_report(study, out)
+        return cells
     finally:
         lock.close()
 
