@@ -44,29 +44,63 @@ def test_no_difference_covers_zero():
 
 
 def test_aggregates_match_rliables_own_functions():
+    """Point estimates, intervals, probabilities of improvement and performance profiles are
+    rliable's own, from the same seed: the vectorized bootstrap draws what rliable's
+    per-resample loop draws, in the same order, models with fewer runs included."""
     from rliable import library as rly
     from rliable import metrics
 
+    from dtbench.analysis.aggregate import METRICS, performance_profiles
+
     rng = np.random.default_rng(3)
-    scores = {"dt": rng.uniform(20, 90, (5, 9)), "bc": rng.uniform(10, 70, (5, 9))}
-    table = aggregate_table(scores, reps=500).set_index(["model", "metric"])
-    for name, x in scores.items():
-        assert table.loc[(name, "IQM"), "value"] == pytest.approx(metrics.aggregate_iqm(x))
-        assert table.loc[(name, "mean"), "value"] == pytest.approx(x.mean())
-        assert table.loc[(name, "median"), "value"] == pytest.approx(metrics.aggregate_median(x))
-        gap = metrics.aggregate_optimality_gap(x, gamma=100.0)
-        assert table.loc[(name, "optimality gap"), "value"] == pytest.approx(gap)
+    scores = {
+        "dt": rng.uniform(20, 90, (5, 9)),
+        "rvs": rng.uniform(0, 120, (3, 9)),  # fewer runs: drawn resample by resample
+        "bc": rng.uniform(10, 70, (5, 9)),
+    }
+    table = aggregate_table(scores, reps=300).set_index(["model", "metric"])
+
+    def fn(x):
+        return np.array(
+            [
+                metrics.aggregate_iqm(x),
+                metrics.aggregate_mean(x),
+                metrics.aggregate_median(x),
+                metrics.aggregate_optimality_gap(x, gamma=100.0),
+            ]
+        )
+
     np.random.seed(0)
-    _, ci = rly.get_interval_estimates(
-        {"dt": scores["dt"]}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=500
-    )
-    # same generator state, same draws: the IQM interval is rliable's own
-    assert table.loc[("dt", "IQM"), "ci_low"] == pytest.approx(ci["dt"][0, 0])
-    assert table.loc[("dt", "IQM"), "ci_high"] == pytest.approx(ci["dt"][1, 0])
-    imp = improvement_table(scores, reps=500).set_index(["a", "b"])
-    p = metrics.probability_of_improvement(scores["dt"], scores["bc"])
-    assert imp.loc[("dt", "bc"), "p_improvement"] == pytest.approx(p)
-    assert imp.loc[("bc", "dt"), "p_improvement"] == pytest.approx(1 - p, abs=1e-9)
+    point, ci = rly.get_interval_estimates(scores, fn, reps=300)
+    for name in scores:
+        for i, metric in enumerate(METRICS):
+            row = table.loc[(name, metric)]
+            assert row["value"] == pytest.approx(point[name][i])
+            assert (row["ci_low"], row["ci_high"]) == pytest.approx(tuple(ci[name][:, i]))
+            assert row["ci_low"] < row["ci_high"]
+    imp = improvement_table(scores, reps=300).set_index(["a", "b"])
+    names = list(scores)
+    pairs = {
+        f"{a}|{b}": (scores[a], scores[b]) for i, a in enumerate(names) for b in names[i + 1 :]
+    }
+    np.random.seed(0)
+    point, ci = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=300)
+    for key in pairs:
+        a, b = key.split("|")
+        lo, hi = np.asarray(ci[key]).ravel()[:2]
+        assert imp.loc[(a, b), "p_improvement"] == pytest.approx(float(np.ravel(point[key])[0]))
+        assert (imp.loc[(a, b), "ci_low"], imp.loc[(a, b), "ci_high"]) == pytest.approx((lo, hi))
+        assert imp.loc[(b, a), "p_improvement"] == pytest.approx(
+            1 - imp.loc[(a, b), "p_improvement"]
+        )
+    taus = np.linspace(0, 130, 41)
+    np.random.seed(0)
+    dist, bands = performance_profiles(scores, taus, reps=200)
+    np.random.seed(0)
+    want, want_bands = rly.create_performance_profile(scores, taus, reps=200)
+    for name in scores:
+        np.testing.assert_allclose(dist[name], want[name])
+        np.testing.assert_allclose(bands[name], want_bands[name])
 
 
 def test_probability_of_improvement_is_rliables_with_ties_and_its_interval_too():
