@@ -42,15 +42,25 @@ def machine() -> dict[str, str | bool | None]:
 
     from dtbench.device import cpu_has_amx
 
-    cpu = platform.processor() or platform.machine()
+    cpu, info = platform.processor() or platform.machine(), {}
     try:
         with open("/proc/cpuinfo") as f:
-            names = (ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
-            cpu = next(names, cpu)
+            for ln in f:
+                key, _, value = ln.partition(":")
+                info.setdefault(key.strip(), value.strip())
     except OSError:
         pass
+    cpu = info.get("model name", cpu)
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
-    return {"cpu": cpu, "amx": cpu_has_amx(), "gpu": gpu}
+    out = {"cpu": cpu, "amx": cpu_has_amx(), "gpu": gpu}
+    # one model name ("AMD EPYC") covers processors that collect different data: the
+    # family/model and the widest vector unit tell them apart
+    if "cpu family" in info:
+        out["cpu_id"] = f"family {info['cpu family']} model {info.get('model', '?')}"
+    if "flags" in info:
+        flags = set(info["flags"].split())
+        out["isa"] = next((i for i in ("amx_bf16", "avx512f", "avx2") if i in flags), "other")
+    return out
 
 
 def command_line() -> str:

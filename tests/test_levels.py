@@ -72,6 +72,34 @@ def test_medium_expert_is_half_medium_then_half_expert(policies):
     assert me.timeouts[299] or me.terminals[299]  # the halves never share an episode
 
 
+def test_medium_expert_takes_a_matching_medium_as_its_first_half(policies, tmp_path, monkeypatch):
+    import dtbench.behavior.levels as levels
+    from dtbench.data.format import save
+
+    fresh = build_dataset(HOPPER, "medium-expert", 601, seed=5, num_envs=4)
+    save(build_dataset(HOPPER, "medium", 300, seed=5, num_envs=4), tmp_path / "m.hdf5")
+    medium = load(tmp_path / "m.hdf5")  # as the study hands it over: read back from its file
+    calls = []
+    real = levels.rollout_transitions
+    monkeypatch.setattr(
+        levels, "rollout_transitions", lambda *a, **k: calls.append(a[3]) or real(*a, **k)
+    )
+    me = build_dataset(HOPPER, "medium-expert", 601, seed=5, num_envs=4, medium=medium)
+    assert calls == [6]  # only the expert half (seed S+1) was rolled out
+    for key in ("observations", "actions", "rewards", "terminals", "timeouts"):
+        np.testing.assert_array_equal(getattr(me, key), getattr(fresh, key))
+    # a medium made another way is not taken: its half is rolled out again
+    for other in (
+        build_dataset(HOPPER, "medium", 300, seed=4, num_envs=4),
+        build_dataset(HOPPER, "medium", 300, seed=5, num_envs=2),
+        build_dataset(HOPPER, "medium", 299, seed=5, num_envs=4),
+    ):
+        calls.clear()
+        again = build_dataset(HOPPER, "medium-expert", 601, seed=5, num_envs=4, medium=other)
+        assert calls == [5, 6]
+        np.testing.assert_array_equal(again.actions, fresh.actions)
+
+
 def fake_learner(work, n=80):
     """An SB3 replay buffer whose transition i has observation[0] == i; episodes of 7 steps,
     every third one ending by timeout."""

@@ -454,8 +454,9 @@ def test_status_reports_a_study_without_running_it(cli, tmp_path):
     assert "left:" not in r.out
     # what each env's cells were made on: the machine a later session must match
     meta = json.loads((out / "runs" / "hopper-random__dt__seed0" / "run.json").read_text())
-    made = f"hopper cells trained in {meta['precision']} (2); CPU: {meta['machine']['cpu']} (2)"
-    assert made in r.out
+    m = meta["machine"]
+    kind = f"{m['cpu']} ({m['cpu_id']}, {m['isa']})"  # one model name covers several kinds
+    assert f"hopper cells trained in {meta['precision']} (2); CPU: {kind} (2)" in r.out
 
 
 def test_a_dead_studys_running_cells_read_as_pending_not_running(tmp_path):
@@ -715,6 +716,32 @@ def test_a_study_refuses_data_collected_again_that_differ_from_its_cells(cli, tm
     assert ddt.is_dir()
 
 
+def test_data_of_another_machine_are_refused_before_the_next_collection(cli, tmp_path):
+    """The check runs on each dataset once it is ready: a machine of another kind learns it
+    after its first collection, not after collecting every level (minutes each at full size)."""
+    import h5py
+
+    from dtbench.behavior.levels import build_dataset
+    from dtbench.data.format import save
+    from dtbench.envs import get_env
+
+    toml = tmp_path / "two.toml"
+    toml.write_text(tiny(tmp_path).read_text().replace('["random"]', '["random", "medium"]'))
+    out = tmp_path / "out"
+    assert cli("study", toml, "--out", out).code == 0
+    medium = out / "datasets" / "hopper-medium.hdf5"
+    random = out / "datasets" / "hopper-random.hdf5"
+    for level in ("random", "medium"):  # a cell left to train on each dataset
+        shutil.rmtree(out / "runs" / f"hopper-{level}__ddt__seed0")
+    medium.unlink()  # a fresh machine: both collected again, random first
+    save(build_dataset(get_env("hopper"), "random", 2000, seed=1), random)
+    with h5py.File(random, "r+") as f:
+        f.attrs["seed"] = 0
+    r = cli("study", toml, "--out", out)
+    assert r.code == 2 and "is not the hopper-random data" in r.err, r.err
+    assert not medium.exists()
+
+
 # --- --time-limit: start only the cells that fit -------------------------------------
 
 
@@ -852,3 +879,27 @@ def test_parse_duration():
     assert parse_duration("2h") == 7200 and parse_duration("90m") == 5400
     assert parse_duration("1h30m") == 5400 and parse_duration("1.5h") == 5400
     assert parse_duration("45s") == 45
+
+
+def test_a_study_collects_medium_expert_on_its_fresh_medium(tmp_path, monkeypatch):
+    """At the default budgets medium-expert's first half is the medium dataset: the study
+    collects medium first and does not roll that half out again."""
+    import dtbench.behavior.levels as levels
+    from dtbench.data.format import load
+    from dtbench.study.runner import prepare_datasets
+
+    sizes = {"medium": 300, "medium-expert": 600, "medium-replay": None}
+    monkeypatch.setattr(levels, "DEFAULT_TRANSITIONS", sizes)
+    calls = []
+    real = levels.rollout_transitions
+    monkeypatch.setattr(
+        levels, "rollout_transitions", lambda *a, **k: calls.append(a[3]) or real(*a, **k)
+    )
+    p = tmp_path / "s.toml"
+    p.write_text("[grid]\nenvs=['hopper']\nlevels=['medium-expert', 'medium']\nmodels=['bc']\n")
+    paths = prepare_datasets(load_study(str(p)), tmp_path / "out")
+    assert calls == [0, 1]  # medium (seed 0), then only medium-expert's expert half
+    m, me = load(paths["hopper-medium"]), load(paths["hopper-medium-expert"])
+    assert me.num_transitions == 600 and me.attrs["medium_transitions"] == 300
+    for key in ("observations", "actions", "rewards", "terminals", "timeouts"):
+        assert (getattr(me, key)[:300] == getattr(m, key)).all()

@@ -53,6 +53,22 @@ def default_learner_dir(env: EnvInfo, seed: int = 0) -> Path:
     return behavior_dir(env.name, seed)
 
 
+def _same_medium(medium: Trajectories | None, env: EnvInfo, n: int, attrs: dict) -> bool:
+    """Whether `medium` is what medium-expert's first half would roll out: `attrs` are the
+    medium-expert dataset's so far (seed, num_envs, policy set and card)."""
+    if medium is None or medium.next_observations is None:
+        return False
+    a = medium.attrs
+    return (
+        medium.level == "medium"
+        and medium.env_id == env.env_id
+        and medium.num_transitions == n
+        and "trajectories" not in a
+        and all(a.get(k) == attrs[k] for k in ("seed", "num_envs", "policy_set"))
+        and a.get("policy_card_sha256") == attrs["policy_card_sha256"]
+    )
+
+
 def build_dataset(
     env: EnvInfo,
     level: str,
@@ -63,6 +79,7 @@ def build_dataset(
     learner_dir: Path | None = None,
     policy_set: str = DEFAULT_SET,
     trajectories: int | None = None,
+    medium: Trajectories | None = None,
 ) -> Trajectories:
     """Roll out the level's behaviour policy and return the dataset with its provenance.
 
@@ -73,6 +90,9 @@ def build_dataset(
     conservative-*: the set's NeoRL-style policy for the level, its mean action taken with
     probability 0.8 and a sampled one with 0.2, `trajectories` whole episodes (default
     1,000). `trajectories` also budgets random, medium and expert data in episodes.
+    `medium`: a medium dataset this function made; medium-expert takes it as its first half
+    when it was made with the same seed, N/2, `num_envs` and policies (rolling the half out
+    again gives the same arrays), and rolls the half out otherwise.
     """
     check_level(level)
     if transitions is not None and trajectories is not None:
@@ -133,13 +153,16 @@ def build_dataset(
         parts = []
         for i, which in enumerate(("medium", "expert")):
             actor, info = load_level_actor(env, which, policy_set)
-            policy = actor.numpy_policy(np.random.default_rng(seed + i))
             size = n // 2 if i == 0 else n - n // 2
-            parts.append(
-                rollout_transitions(
-                    env, policy, size, seed + i, num_envs, progress, f"{desc} ({which})"
+            if i == 0 and _same_medium(medium, env, size, attrs):
+                parts.append({k: getattr(medium, k) for k in TRANSITION_KEYS})
+            else:
+                policy = actor.numpy_policy(np.random.default_rng(seed + i))
+                parts.append(
+                    rollout_transitions(
+                        env, policy, size, seed + i, num_envs, progress, f"{desc} ({which})"
+                    )
                 )
-            )
             attrs[f"behavior_policy_{which}_return"] = info["return_mean"]
         arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
         attrs.update(behavior_policy="sac-medium then sac-expert", medium_transitions=n // 2)

@@ -137,6 +137,9 @@ def made_on(out: Path, cells: dict[str, dict]) -> dict[str, dict[str, Any]]:
         env = got.setdefault(name_parts(name)[0], {"precision": {}, "cpu": {}})
         for prec in dict.fromkeys(run_precisions(run, meta)):
             env["precision"][prec] = env["precision"].get(prec, 0) + 1
-        cpu = (meta.get("machine") or {}).get("cpu") or "not recorded"
+        m = meta.get("machine") or {}
+        cpu = m.get("cpu") or "not recorded"
+        kind = ", ".join(m[k] for k in ("cpu_id", "isa") if m.get(k))
+        cpu += f" ({kind})" if kind else ""
         env["cpu"][cpu] = env["cpu"].get(cpu, 0) + 1
     return got

@@ -32,17 +32,26 @@ def dataset_path(out: Path, key: str) -> Path:
 
 
 def prepare_datasets(
-    study: Study, out: Path, progress=None, needed: set[str] | None = None, state=None
+    study: Study,
+    out: Path,
+    progress=None,
+    needed: set[str] | None = None,
+    state=None,
+    check: Callable[[dict[str, Path]], None] | None = None,
 ) -> dict[str, Path]:
     """Collect each (env, level) dataset once; reuse a valid file made with the same seed
     and size. `needed` limits it to those datasets (ENV-LEVEL: the ones a cell still has to
-    train on); `state` records each collection's wall time."""
+    train on); `state` records each collection's wall time; `check` sees each dataset as
+    soon as it is ready ({key: path}), so that data another kind of machine made is refused
+    after one collection, not after all of them."""
     from dtbench.behavior.levels import build_dataset
     from dtbench.data.format import load, save
     from dtbench.envs import get_env
 
-    paths = {}
-    for env_name, level in study.datasets:
+    paths, mediums = {}, {}
+    # medium before medium-expert, whose first half a fresh medium dataset already holds
+    order = sorted(study.datasets, key=lambda d: d[1] == "medium-expert")
+    for env_name, level in order:
         if needed is not None and f"{env_name}-{level}" not in needed:
             continue
         path = dataset_path(out, f"{env_name}-{level}")
@@ -67,6 +76,7 @@ def prepare_datasets(
                 seed=study.data_seed,
                 progress=progress,
                 policy_set=study.policies,
+                medium=mediums.get(env_name),
             )
             save(t, path)
             if state is not None:
@@ -76,7 +86,11 @@ def prepare_datasets(
                     collect_s=round(time.perf_counter() - t0, 1),
                     collected_at=utc_now(),
                 )
+        if level == "medium":
+            mediums[env_name] = t
         paths[f"{env_name}-{level}"] = path
+        if check is not None:
+            check({f"{env_name}-{level}": path})
     return paths
 
 
@@ -160,7 +174,9 @@ def _run_locked(
     # only the datasets that cells still train on: a finished study, a published one
     # (results without datasets), or one that lacks only sweeps collects nothing
     needed = {Path(j.dataset).stem for j in jobs if needs_dataset(j)}
-    check_data(cells, prepare_datasets(study, out, needed=needed, state=state))
+    prepare_datasets(
+        study, out, needed=needed, state=state, check=lambda ready: check_data(cells, ready)
+    )
     if executor == "local":
         fits = None if deadline is None else time_limit_fits(out, state, deadline)
         local_executor(jobs, study.threads_per_cell, on_event, workers, fits)
