@@ -39,6 +39,14 @@ PLUGIN = textwrap.dedent(
             s = states + states.mean(1, keepdim=True)
             return self.net(torch.cat([s, rtg], -1))
 
+    class Memoryless(TinyMLP):  # each position reads its own step: no history, as it says
+        reads_history = False
+
+    class SaysNoHistory(Memoryless):  # but reads the running mean of the states before
+        def forward(self, states, actions, rtg, timesteps):
+            n = torch.arange(1, states.shape[1] + 1).view(1, -1, 1)
+            return self.net(torch.cat([states.cumsum(1) / n, rtg], -1))
+
     class MakesNaN(TinyMLP):
         def forward(self, states, actions, rtg, timesteps):
             return super().forward(states, actions, rtg, timesteps) * float("nan")
@@ -90,6 +98,37 @@ def test_a_module_model_trains_sweeps_and_reports_beside_dt(cli, plugin, hopper_
     assert labels == {'myplugin:TinyMLP K=5 (options={"width": 8})', "dt K=5"}
 
 
+def test_a_model_that_reads_no_history_is_labelled_without_k(cli, plugin, hopper_random, tmp_path):
+    """Its class says `reads_history = False`: run.json and the sweep record it, and the
+    report names it without the K it is only fed (as the built-in rvs)."""
+    runs = tmp_path / "runs"
+    for model in ("myplugin:Memoryless", "rvs"):
+        out = runs / model.replace(":", "-")
+        r = cli(
+            "train",
+            hopper_random,
+            "--model",
+            model,
+            "--preset",
+            "smoke",
+            "--steps",
+            4,
+            "--out",
+            out,
+        )
+        assert r.code == 0, r.err
+        r = cli("sweep-rtg", out, "--targets", "0:120:5", "--episodes", 2, "--max-steps", 5)
+        assert r.code == 0, r.err
+        assert f"{model} on Hopper-v5" in r.out  # the sweep's title: no K
+        sweep = json.loads((out / "sweep" / "sweep.json").read_text())
+        assert json.loads((out / "run.json").read_text())["reads_history"] is False
+        assert sweep["protocol"]["reads_history"] is False
+    r = cli("report", runs, "--out", tmp_path / "rep", "--bootstrap", 20)
+    assert r.code == 0, r.err
+    labels = set(pd.read_csv(tmp_path / "rep" / "tables" / "scores.csv").label)
+    assert labels == {"myplugin:Memoryless", "rvs"}
+
+
 def test_a_run_whose_plugin_is_gone_names_the_package(
     cli, plugin, hopper_random, tmp_path, monkeypatch
 ):
@@ -119,6 +158,8 @@ def test_a_run_whose_plugin_is_gone_names_the_package(
         ("myplugin:TinyMLP", None),
         ("myplugin:WrongShape", "forward shapes"),
         ("myplugin:Peeks", "causal"),
+        ("myplugin:Memoryless", None),
+        ("myplugin:SaysNoHistory", "reads no history"),
         ("myplugin:MakesNaN", "forward shapes"),
         ("broken:Model", "cannot even import"),
         ("myplugin:Missing", "has no Missing"),
@@ -128,7 +169,7 @@ def test_a_run_whose_plugin_is_gone_names_the_package(
 def test_check_model_names_the_failed_check(cli, plugin, name, words):
     r = cli("check-model", name)
     if words is None:
-        assert r.code == 0 and "passes all 7 checks" in r.err, r.err
+        assert r.code == 0 and "passes all 8 checks" in r.err, r.err
     else:
         assert r.code == 2 and words in r.err.strip().splitlines()[-1], r.err
 

@@ -74,10 +74,8 @@ def sweep_rtg(
         ]
         for r in s.table.itertuples()
     ]
-    title = (
-        f"{model_label(p['model'], p['context'])} on {p['env_id']} {p['dataset_level']} "
-        f"({episodes} episodes per target)"
-    )
+    name = model_label(p["model"], p["context"], p.get("reads_history"))
+    title = f"{name} on {p['env_id']} {p['dataset_level']} ({episodes} episodes per target)"
     cols = ["target", "norm.", "achieved", "95% CI", "normalized", "length"]
     out.print(table(title, cols, rows))
     err.print(f"wrote {out_path}/sweep.csv, sweep.json, sweep.md, episodes.csv")

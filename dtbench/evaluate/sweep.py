@@ -17,6 +17,7 @@ from dtbench.evaluate.policy import TrainedPolicy, load_policy
 from dtbench.evaluate.rollout import check_env, run_slots
 from dtbench.evaluate.sweepdir import Sweep, summarize
 from dtbench.evaluate.targets import parse_targets
+from dtbench.models.config import reads_history
 from dtbench.provenance import command_line, package_versions, utc_now
 
 
@@ -87,6 +88,7 @@ def run_sweep(
         "run": str(Path(run).resolve()),
         "model": cfg.model.model,
         "context": cfg.model.context,
+        "reads_history": reads_history(policy.model),
         "timestep_embedding": cfg.model.timestep_embedding,
         "residual": cfg.model.residual,
         "train_seed": cfg.seed,

@@ -2,7 +2,8 @@
 
 On a tiny synthetic batch (hopper's dims, K = 4, right-padded segments): it builds, forward
 gives (B, K, act_dim), a position never sees later positions (so padding cannot leak into
-real predictions), `predict_last` on a history of n ≤ K steps equals the full forward's
+real predictions), a model that says `reads_history = False` acts at the last position on
+that step alone, `predict_last` on a history of n ≤ K steps equals the full forward's
 position n − 1, evaluation is deterministic, one training step gives a finite loss and
 finite gradients, and the weights survive a safetensors round trip. No NaN anywhere.
 """
@@ -58,6 +59,8 @@ def run_checks(name: str, options: dict | None = None) -> list[tuple[str, bool, 
         state["model"] = build_model(cfg).eval()
         if not isinstance(getattr(state["model"], "uses_rtg", None), bool):
             return "the model has no boolean `uses_rtg`"
+        if not isinstance(getattr(state["model"], "reads_history", True), bool):
+            return "the model's `reads_history` is not a boolean"
         return None
 
     def shapes():
@@ -79,6 +82,19 @@ def run_checks(name: str, options: dict | None = None) -> list[tuple[str, bool, 
             out = state["model"](s, a, r, t)
         if not torch.allclose(out[:, :2], state["out"][:, :2], atol=1e-5):
             return "a position's action changed when later positions changed (padding leaks)"
+        return None
+
+    def no_history():
+        if getattr(state["model"], "reads_history", True):
+            return None  # reading its history is every model's right
+        s, a, r, t = (x.clone() for x in inputs)
+        s[:, :-1] += 5.0
+        a[:, :-1] = -a[:, :-1]
+        r[:, :-1] += 2.0
+        with torch.no_grad():
+            out = state["model"](s, a, r, t)
+        if not torch.allclose(out[:, -1], state["out"][:, -1], atol=1e-5):
+            return "it says `reads_history = False`, but its last action changed with earlier steps"
         return None
 
     def last():
@@ -135,6 +151,7 @@ def run_checks(name: str, options: dict | None = None) -> list[tuple[str, bool, 
         ("builds from its ModelConfig", build),
         ("forward shapes, finite", shapes),
         ("causal: later positions never reach earlier ones", causal),
+        ("reads no history, where it says so", no_history),
         ("predict_last = forward's last position", last),
         ("deterministic in eval mode", deterministic),
         ("one training step: finite loss and gradients", train_step),

@@ -6,13 +6,22 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 MODEL_NAMES = ("dt", "ddt", "bc", "rvs", "edt")  # built-ins; plugins: models/registry.py
-NO_HISTORY = ("rvs",)  # built-ins whose policy reads the current step only: no K in labels
+NO_HISTORY = ("rvs",)  # built-ins that read the current step only (runs made before
+# run.json and sweeps recorded a model's own `reads_history`)
 
 
-def model_label(model: str, context: int) -> str:
-    """How tables and titles name a model: "dt K=20"; a model that reads no history
-    ("rvs") goes without K, which it would only be fed and ignore."""
-    return model if model in NO_HISTORY else f"{model} K={context}"
+def model_label(model: str, context: int, reads_history: bool | None = None) -> str:
+    """How tables and titles name a model: "dt K=20"; a model that reads no history (RvS, or
+    any model whose class says `reads_history = False`) goes without K, which it would only
+    be fed and ignore. `reads_history` is what its run recorded; None: not recorded."""
+    if reads_history is None:
+        reads_history = model not in NO_HISTORY
+    return f"{model} K={context}" if reads_history else model
+
+
+def reads_history(model) -> bool:
+    """A model's (or model class's) `reads_history`, True unless it says otherwise."""
+    return getattr(model, "reads_history", True) is not False
 
 
 def known_model(name: str) -> bool:

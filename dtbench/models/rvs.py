@@ -22,6 +22,7 @@ from dtbench.models.config import ModelConfig
 
 class RvS(nn.Module):
     uses_rtg = True
+    reads_history = False  # the current state and target only (dtbench check-model checks it)
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()

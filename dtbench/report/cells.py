@@ -129,7 +129,9 @@ def _labels(curves: list[Curve]) -> None:
             and json.dumps(c.config[k], sort_keys=True) != ref
             and not _model_specific_default(c, k)
         ]
-        base = model_label(c.model, c.config.get("context", c.p["context"]))
+        base = model_label(
+            c.model, c.config.get("context", c.p["context"]), c.p.get("reads_history")
+        )
         c.label = base + (f" ({', '.join(extra)})" if extra else "")
 
 

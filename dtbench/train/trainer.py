@@ -19,6 +19,7 @@ from dtbench.device import autocast, pick_device, precision_name, use_bf16
 from dtbench.errors import UserError
 from dtbench.fsutil import check_out_path, save_torch, write_json, write_with
 from dtbench.models import build_model, count_parameters
+from dtbench.models.config import reads_history
 from dtbench.models.registry import resolve as resolve_model
 from dtbench.provenance import command_line, machine, package_versions, utc_now
 from dtbench.train.checkpoint import read_checkpoint
@@ -334,6 +335,7 @@ def start_run(
     meta = new_run_meta(cfg, dataset, data, n_params)
     tr = TrainingRun(run, cfg, data, meta)
     meta["precision"], meta["machine"] = precision_name(tr.bf16), machine()
+    meta["reads_history"] = reads_history(tr.model)  # labels drop K for a model that says no
     if run.exists():
         shutil.rmtree(run)
     try:
