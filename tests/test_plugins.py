@@ -64,26 +64,19 @@ def plugin(tmp_path, monkeypatch):
         sys.modules.pop(m, None)
 
 
+def train_and_sweep(cli, data, model, out, *opts, episodes=3):
+    """A 4-step smoke run of `model` into `out`, swept; the sweep's CLI result."""
+    r = cli("train", data, "--model", model, "--preset", "smoke", "--steps", 4, *opts, "--out", out)
+    assert r.code == 0, r.err
+    r = cli("sweep-rtg", out, "--targets", "0:120:5", "--episodes", episodes, "--max-steps", 5)
+    assert r.code == 0, r.err
+    return r
+
+
 def test_a_module_model_trains_sweeps_and_reports_beside_dt(cli, plugin, hopper_random, tmp_path):
     runs = tmp_path / "runs"
     for model, opts in (("myplugin:TinyMLP", ["--set", 'options={"width": 8}']), ("dt", [])):
-        out = runs / model.replace(":", "-")
-        r = cli(
-            "train",
-            hopper_random,
-            "--model",
-            model,
-            "--preset",
-            "smoke",
-            "--steps",
-            4,
-            *opts,
-            "--out",
-            out,
-        )
-        assert r.code == 0, r.err
-        r = cli("sweep-rtg", out, "--targets", "0:120:5", "--episodes", 3, "--max-steps", 5)
-        assert r.code == 0, r.err
+        train_and_sweep(cli, hopper_random, model, runs / model.replace(":", "-"), *opts)
     meta = json.loads((runs / "myplugin-TinyMLP" / "run.json").read_text())
     assert meta["model_source"] == {
         "name": "myplugin:TinyMLP",
@@ -104,21 +97,7 @@ def test_a_model_that_reads_no_history_is_labelled_without_k(cli, plugin, hopper
     runs = tmp_path / "runs"
     for model in ("myplugin:Memoryless", "rvs"):
         out = runs / model.replace(":", "-")
-        r = cli(
-            "train",
-            hopper_random,
-            "--model",
-            model,
-            "--preset",
-            "smoke",
-            "--steps",
-            4,
-            "--out",
-            out,
-        )
-        assert r.code == 0, r.err
-        r = cli("sweep-rtg", out, "--targets", "0:120:5", "--episodes", 2, "--max-steps", 5)
-        assert r.code == 0, r.err
+        r = train_and_sweep(cli, hopper_random, model, out, episodes=2)
         assert f"{model} on Hopper-v5" in r.out  # the sweep's title: no K
         sweep = json.loads((out / "sweep" / "sweep.json").read_text())
         assert json.loads((out / "run.json").read_text())["reads_history"] is False
