@@ -827,6 +827,35 @@ def test_time_limit_fits_goes_by_the_done_cells_of_each_configuration(tmp_path):
     assert fits(1) == {n.split("__", 1)[1] for n in cells}
 
 
+def test_an_env_without_a_configuration_goes_by_how_slow_it_ran_the_others(tmp_path):
+    """A configuration not yet done in an env is costed from the other envs' cells times
+    how much longer that env took for the configurations done in both: a slower machine
+    kind must not be costed at the faster one's rate (it would start cells that overrun)."""
+    from dtbench.study.state import cell_estimates
+
+    cells = {
+        "hopper-medium__dt__seed0": {"status": "done", "train_s": 90.0, "sweep_s": 10.0},
+        "hopper-medium__ddt__seed0": {"status": "done", "train_s": 60.0, "sweep_s": 0.0},
+        "hopper-medium__bc__seed0": {"status": "done", "train_s": 20.0, "sweep_s": 0.0},
+        "walker2d-medium__dt__seed0": {"status": "done", "train_s": 300.0, "sweep_s": 0.0},
+        "walker2d-medium__ddt__seed0": {"status": "done", "train_s": 180.0, "sweep_s": 0.0},
+        "walker2d-medium__bc__seed0": {"status": "pending"},  # 20 s × median(3, 3) = 60 s
+        "walker2d-medium__dt__seed1": {"status": "pending"},  # its own env's 300 s
+        "halfcheetah-medium__rvs__seed0": {"status": "done", "train_s": 5.0},
+        "halfcheetah-medium__bc__seed0": {"status": "pending"},  # nothing in common: 20 s
+        "hopper-medium__rvs__seed1": {"status": "pending"},  # 5 s × 1/3 (dt, ddt vs walker2d)
+        "hopper-medium__edt__seed0": {"status": "pending"},  # none done anywhere
+    }
+    got = cell_estimates(tmp_path, cells, trained={})
+    assert got == {
+        "walker2d-medium__bc__seed0": pytest.approx(60.0),
+        "walker2d-medium__dt__seed1": pytest.approx(300.0),
+        "halfcheetah-medium__bc__seed0": pytest.approx(20.0),
+        "hopper-medium__rvs__seed1": pytest.approx(5.0 / 3),
+        "hopper-medium__edt__seed0": None,
+    }
+
+
 @pytest.mark.slow
 def test_a_time_limit_leaves_the_cells_that_do_not_fit_pending(cli, tmp_path):
     out = tmp_path / "out"

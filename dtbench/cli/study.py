@@ -167,7 +167,7 @@ def study(
             unk = st["left_unknown"]
             lines.append(
                 f"left: {n_left} cells, {guess} (each from the done cells of its configuration, "
-                "in its env where it has some"
+                "in its env where it has some, else scaled from the other envs"
                 + (f"; {unk} with none done yet, not counted" if unk else "")
                 + ")"
             )

@@ -159,28 +159,33 @@ def cell_estimates(
     """Each unfinished cell's expected seconds: the median training + sweep seconds of the
     done cells of its configuration (the cell name less dataset and seed) in its env where
     it has some (episode lengths, and the kind of machine an env is made on, differ between
-    envs), else in any env, less the part of a started cell's training already done
-    (`trained`, as `trained_steps` gives it); None for a cell with no done cell of its
-    configuration to go by."""
+    envs); else the median of its configuration's done cells in the other envs, times how
+    much slower its env ran the configurations done in both (`_env_ratio`); less the part of
+    a started cell's training already done (`trained`, as `trained_steps` gives it); None
+    for a cell with no done cell of its configuration to go by."""
     import statistics
 
     trained = trained_steps(out, cells) if trained is None else trained
-    cost: dict = {}  # (env, config) and config alone -> each done cell's seconds
+    cost: dict[tuple[str, str], list[float]] = {}  # (env, config) -> each done cell's seconds
     for name, c in cells.items():
         if c.get("status") == "done" and c.get("train_s"):
-            parts = name_parts(name)
-            for key in (parts, parts[1]):
-                cost.setdefault(key, []).append(c["train_s"] + c.get("sweep_s", 0.0))
+            cost.setdefault(name_parts(name), []).append(c["train_s"] + c.get("sweep_s", 0.0))
+    ratio: dict[str, float] = {}
     each: dict[str, float | None] = {}
     for name, c in cells.items():
         if c.get("status") == "done":
             continue
-        parts = name_parts(name)
-        key = parts if parts in cost else parts[1]
-        if key not in cost:
-            each[name] = None
-            continue
-        s = statistics.median(cost[key])
+        env, config = name_parts(name)
+        if (env, config) in cost:
+            s = statistics.median(cost[env, config])
+        else:
+            s = _elsewhere(cost, env, config)
+            if s is None:
+                each[name] = None
+                continue
+            if env not in ratio:
+                ratio[env] = _env_ratio(cost, env)
+            s *= ratio[env]
         if name in trained:  # a started cell: the share of its steps still to train
             try:
                 steps = read_json(out / "runs" / name / "run.json")["config"]["steps"]
@@ -189,6 +194,29 @@ def cell_estimates(
                 pass
         each[name] = s
     return each
+
+
+def _elsewhere(cost: dict, env: str, config: str) -> float | None:
+    """The median seconds of the configuration's done cells in the envs other than `env`."""
+    import statistics
+
+    xs = [s for (e, c), v in cost.items() if c == config and e != env for s in v]
+    return statistics.median(xs) if xs else None
+
+
+def _env_ratio(cost: dict, env: str) -> float:
+    """How much longer `env`'s cells take than the same configurations' cells in the other
+    envs: the median, over the configurations done in both, of the ratio of their medians
+    (1 where none is): an env made on a slower kind of machine, or with longer episodes,
+    costs a configuration it has not yet run as much more as it costs the ones it has."""
+    import statistics
+
+    ratios = []
+    for e, config in cost:
+        other = _elsewhere(cost, env, config) if e == env else None
+        if other:
+            ratios.append(statistics.median(cost[e, config]) / other)
+    return statistics.median(ratios) if ratios else 1.0
 
 
 def _time_left(out: Path, cells: dict[str, dict], trained: dict[str, int]) -> dict[str, dict]:
