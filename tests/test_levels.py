@@ -100,6 +100,42 @@ def test_medium_expert_takes_a_matching_medium_as_its_first_half(policies, tmp_p
         np.testing.assert_array_equal(again.actions, fresh.actions)
 
 
+def test_collect_takes_medium_experts_first_half_from_the_medium_file(policies, cli, tmp_path):
+    home = tmp_path / "home" / "datasets"
+    args = ("-n", 600, "--seed", 5, "--num-envs", 4)
+    assert cli("collect", "hopper", "medium", "-n", 300, "--seed", 5, "--num-envs", 4).code == 0
+    r = cli("collect", "hopper", "medium-expert", *args)  # finds the default medium file
+    assert r.code == 0, r.err
+    assert f"medium half: taken from {home / 'hopper-medium-v5.hdf5'}" in r.err
+    me = load(home / "hopper-medium-expert-v5.hdf5")
+    assert me.attrs["medium_half_from"].startswith("medium dataset collected 20")
+    fresh = build_dataset(HOPPER, "medium-expert", 600, seed=5, num_envs=4)
+    np.testing.assert_array_equal(me.observations, fresh.observations)
+    # another seed's medium is not taken (its half is rolled out), and the file says so
+    other = tmp_path / "other.hdf5"
+    r = cli("collect", "hopper", "medium-expert", *args[:2], "--seed", 6, "-o", other)
+    assert r.code == 0 and "medium half: rolled out; not the same collection as" in r.err
+    assert "medium_half_from" not in load(other).attrs
+    # --medium names the file; a missing one, or --medium for another level, is refused
+    for extra, message in (
+        (("hopper", "medium-expert", "--medium", tmp_path / "none.hdf5"), "no such file"),
+        (("hopper", "expert", "--medium", other), "for medium-expert only"),
+    ):
+        r = cli("collect", *extra, *args, "-o", tmp_path / "x.hdf5")
+        assert r.code == 2 and message in r.err and not (tmp_path / "x.hdf5").exists()
+    r = cli(
+        "collect",
+        "hopper",
+        "medium-expert",
+        *args,
+        "--medium",
+        home / "hopper-medium-v5.hdf5",
+        "-o",
+        tmp_path / "y.hdf5",
+    )
+    assert r.code == 0 and "taken from" in r.err
+
+
 def fake_learner(work, n=80):
     """An SB3 replay buffer whose transition i has observation[0] == i; episodes of 7 steps,
     every third one ending by timeout."""

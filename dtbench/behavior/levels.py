@@ -156,6 +156,9 @@ def build_dataset(
             size = n // 2 if i == 0 else n - n // 2
             if i == 0 and _same_medium(medium, env, size, attrs):
                 parts.append({k: getattr(medium, k) for k in TRANSITION_KEYS})
+                # the same arrays a rollout gives; said so only to tell where they came from
+                made = medium.attrs.get("collected_at", "?")
+                attrs["medium_half_from"] = f"medium dataset collected {made}"
             else:
                 policy = actor.numpy_policy(np.random.default_rng(seed + i))
                 parts.append(

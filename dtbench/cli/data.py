@@ -52,6 +52,12 @@ def collect(
         help="behaviour policy set: d4rl-match (medium at D4RL's medium return) or v1 "
         "(the first set, seed-study-cpu's)",
     ),
+    medium: Path = typer.Option(
+        None,
+        help="medium-expert: take this medium dataset as the first half when it was "
+        "collected with the same seed, N/2 transitions, sub-envs and policies (else the half "
+        "is rolled out) [default: $DTBENCH_HOME/datasets/ENV-medium-v5.hdf5 if there]",
+    ),
     force: bool = typer.Option(False, "--force", help="replace an existing output file"),
 ) -> None:
     """Build a D4RL-style dataset by rolling out a behaviour policy."""
@@ -72,8 +78,12 @@ def collect(
         raise UserError(f"--num-envs must be positive, got {num_envs}")
     path = out_path or default_dataset_path(info.name, level)
     check_out_path(path, force)
+    if medium is not None and level != "medium-expert":
+        raise UserError("--medium is for medium-expert only")
+    medium, first_half = _medium_half(info, medium) if level == "medium-expert" else (None, None)
     if retrain and level != "random":
         learner = _retrain(info, seed, policies)
+        first_half = None  # made by the shipped policies, not the retrained ones
     with progress_bar() as progress:
         t = build_dataset(
             info,
@@ -85,12 +95,37 @@ def collect(
             learner_dir=learner,
             policy_set=policies,
             trajectories=trajectories,
+            medium=first_half,
         )
     save(t, path)
     err.print(
         f"wrote {path}: {t.num_transitions} transitions, {t.num_episodes} episodes, "
         f"mean return {t.episode_returns.mean():.1f}"
     )
+    if first_half is not None:
+        taken = t.attrs.get("medium_half_from") is not None
+        err.print(
+            f"medium half: {'taken from' if taken else 'rolled out; not the same collection as'}"
+            f" {medium}"
+        )
+
+
+def _medium_half(info, path: Path | None):
+    """(path, dataset) of the medium dataset medium-expert may take its first half from:
+    `path`, which must be a readable dataset, else the default medium file where there is a
+    readable one; (None, None) when there is none."""
+    from dtbench.data.format import load
+    from dtbench.paths import default_dataset_path
+
+    if path is not None:
+        if not path.is_file():
+            raise UserError(f"--medium {path}: no such file")
+        return path, load(path)
+    path = default_dataset_path(info.name, "medium")
+    try:
+        return (path, load(path)) if path.is_file() else (None, None)
+    except UserError:  # not asked for: an unreadable file there is simply not used
+        return None, None
 
 
 def _retrain(info, seed: int, rule: str) -> Path:
