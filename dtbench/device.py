@@ -30,23 +30,37 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-@functools.cache
-def cpu_has_amx() -> bool:
-    """AMX bf16 tiles (Linux: the `amx_bf16` CPU flag), where bf16 matmuls are ~8× fp32."""
+def _cpu_flags() -> set[str]:
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        return False
-    return any(line.startswith("flags") and " amx_bf16" in line for line in text.splitlines())
+        return set()
+    return next((set(ln.split()) for ln in text.splitlines() if ln.startswith("flags")), set())
+
+
+@functools.cache
+def cpu_has_amx() -> bool:
+    """AMX bf16 tiles (Linux: the `amx_bf16` CPU flag), where bf16 matmuls are ~8× fp32."""
+    return "amx_bf16" in _cpu_flags()
+
+
+@functools.cache
+def cpu_has_fast_bf16() -> bool:
+    """bf16 matmuls in hardware: AMX tiles, or AVX-512 BF16 dot products (`avx512_bf16`,
+    e.g. AMD Zen 4). On an AVX-512 BF16 EPYC without AMX, bf16 autocast ran a paper-size
+    DT training step 1.8× as fast as fp32 (DDT and BC 1.6–1.7×, RvS 2.4×) and a sweep
+    1.7×; without either, bf16 is emulated and slower than fp32 (docs/benchmarks.md)."""
+    return bool({"amx_bf16", "avx512_bf16"} & _cpu_flags())
 
 
 def use_bf16(setting: str, device: torch.device) -> bool:
-    """auto: on CUDA with bf16 support, and on CPUs with AMX tiles."""
+    """auto: on CUDA with bf16 support, and on CPUs with bf16 in hardware (AMX tiles or
+    AVX-512 BF16)."""
     if setting != "auto":
         return setting == "on"
     if device.type == "cuda":
         return torch.cuda.is_bf16_supported()
-    return cpu_has_amx()
+    return cpu_has_fast_bf16()
 
 
 def precision_name(bf16: bool) -> str:

@@ -33,9 +33,9 @@ def simulation_versions() -> dict[str, str]:
 
 def machine() -> dict[str, str | bool | None]:
     """The processor a run was made on. torch's CPU kernels round differently on different
-    instruction sets (AVX2, AVX-512, AMX), and bf16 autocast is on only where AMX or CUDA
-    makes it fast (dtbench.device): a run, or a collected dataset, is bit-exact only on the
-    same kind of machine."""
+    instruction sets (AVX2, AVX-512, AMX), and bf16 autocast is on only where CUDA, AMX or
+    AVX-512 BF16 makes it fast (dtbench.device): a run, or a collected dataset, is bit-exact
+    only on the same kind of machine."""
     import platform
 
     import torch

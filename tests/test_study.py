@@ -623,9 +623,9 @@ def _other(precision: str) -> str:
 
 
 def test_a_study_refuses_a_cell_at_another_precision_than_its_done_cells(cli, tmp_path):
-    """A study resumed on another kind of machine (bf16 "auto": bf16 autocast with AMX or
-    CUDA, fp32 elsewhere) would pool cells of two precisions: refused before any work, with
-    exit 2; at the done cells' precision it goes on."""
+    """A study resumed on another kind of machine (bf16 "auto": bf16 autocast with AMX,
+    AVX-512 BF16 or CUDA, fp32 elsewhere) would pool cells of two precisions: refused before
+    any work, with exit 2; at the done cells' precision it goes on."""
     out = tmp_path / "out"
     assert cli("study", tiny(tmp_path), "--out", out).code == 0
     dt, ddt = out / "runs" / "hopper-random__dt__seed0", out / "runs" / "hopper-random__ddt__seed0"

@@ -384,10 +384,34 @@ def test_rtg_clip_bounds_come_from_the_training_data(hopper_random, tmp_path):
     assert lo <= 0.01
 
 
+@pytest.mark.parametrize(
+    "flags, fast",
+    [
+        ({"avx2", "fma"}, False),  # AVX2 EPYC: bf16 emulated, slower than fp32
+        ({"avx512f", "avx512bw"}, False),  # AVX-512 without bf16 dot products
+        ({"avx512f", "avx512_bf16"}, True),  # AVX-512 BF16 EPYC (Zen 4)
+        ({"avx512f", "avx512_bf16", "amx_bf16", "amx_tile"}, True),  # AMX Xeon
+    ],
+)
+def test_bf16_auto_is_on_where_the_cpu_has_bf16_in_hardware(monkeypatch, flags, fast):
+    import torch
+
+    from dtbench import device
+
+    monkeypatch.setattr(device, "_cpu_flags", lambda: flags)
+    device.cpu_has_fast_bf16.cache_clear()
+    try:
+        assert device.use_bf16("auto", torch.device("cpu")) is fast
+        assert device.use_bf16("off", torch.device("cpu")) is False
+        assert device.use_bf16("on", torch.device("cpu")) is True
+    finally:
+        device.cpu_has_fast_bf16.cache_clear()
+
+
 def test_a_run_records_its_precision_and_machine_and_a_resume_that_changes_it(
     cli, tmp_path, hopper_random
 ):
-    """bf16 = "auto" trains in bf16 autocast only on AMX CPUs and CUDA: a run resumed on
+    """bf16 = "auto" trains in bf16 autocast only with bf16 in hardware: a run resumed on
     another kind of machine goes on at another precision, which run.json records and the CLI
     says (dtbench.study.consistency refuses it inside a study)."""
     run = tmp_path / "run"

@@ -12,8 +12,8 @@ is a mean over its own batch and the losses are summed, so the gradients, Adam's
 updates and the entropy coefficients stay those of L separate runs. Envs with fewer
 observation or action dims are zero-padded, with their padded action dims masked out of the
 critic input, the log-probability and the entropy target. The hidden layers run under bf16
-autocast on CPUs with AMX (about 7× the fp32 matmul rate there) and on CUDA; the output layers
-of actor and critics and all losses stay fp32.
+autocast on CPUs with AMX (about 7× the fp32 matmul rate there) or AVX-512 BF16 and on
+CUDA; the output layers of actor and critics and all losses stay fp32.
 
 Each learner owns its directory, laid out as sac.py's (evals.csv, snapshots/, state.json),
 plus `checkpoint.pt` (its slice of the weights and Adam moments) and `replay.npz` (every
@@ -40,7 +40,7 @@ LEARNER_NAME = "dtbench SAC (batched lockstep learners, bf16 hidden layers where
 
 
 def fast_bf16_available(device: str = "cpu") -> bool:
-    """bf16 matmuls pay off on CUDA and on CPUs with AMX tiles (the trainer's rule)."""
+    """bf16 matmuls pay off on CUDA and on CPUs with AMX or AVX-512 BF16 (the trainer's rule)."""
     from dtbench.device import use_bf16
 
     return use_bf16("auto", torch.device(device))

@@ -34,7 +34,8 @@ def behavior_train(
         "dtbench", help="dtbench (batched lockstep SAC) or sb3 (Stable-Baselines3's SAC)"
     ),
     precision: str = typer.Option(
-        "auto", help="dtbench learner: bf16 hidden layers, fp32, or auto (bf16 on AMX/CUDA)"
+        "auto",
+        help="dtbench learner: bf16 hidden layers, fp32, or auto (bf16 on CUDA, AMX, AVX-512 BF16)",
     ),
     threads: int = typer.Option(1, help="torch threads"),
 ) -> None:

@@ -20,7 +20,7 @@ def sweep_rtg(
     out_dir: Path = typer.Option(None, "--out", "-o", help="sweep directory [default: RUN/sweep]"),
     device: str = typer.Option("auto", help="auto, cpu or cuda"),
     precision: str = typer.Option(
-        "auto", help="auto (bf16 weights on AMX CPUs and CUDA), bf16 or fp32"
+        "auto", help="auto (bf16 weights on CUDA and AMX / AVX-512 BF16 CPUs), bf16 or fp32"
     ),
     no_bf16: bool = typer.Option(False, "--no-bf16", help="the same as --precision fp32"),
     max_steps: int = typer.Option(None, help="cap episodes below the env's 1000 steps"),

@@ -63,7 +63,7 @@ def train(
     no_bf16: bool = typer.Option(
         False,
         "--no-bf16",
-        help="train in fp32 (bf16 autocast is on by default on AMX CPUs and CUDA)",
+        help="train in fp32 (bf16 autocast is on by default on CUDA and AMX / AVX-512 BF16 CPUs)",
     ),
     overrides: list[str] = typer.Option(None, "--set", help="key=value config override"),
     tensorboard: Path = typer.Option(

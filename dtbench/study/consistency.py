@@ -8,8 +8,8 @@ Two things that make its cells comparable do not survive every such change:
   hopper-medium on an AMD EPYC and on an AMX Xeon; likely torch's CPU kernels, which round
   differently on AVX2, AVX-512 and AMX: a last-bit difference in one action and the
   simulator gives another trajectory);
-- the precision: bf16 = "auto" trains in bf16 autocast on AMX CPUs and CUDA, in fp32 on
-  every other machine.
+- the precision: bf16 = "auto" trains in bf16 autocast on CUDA and on CPUs with AMX or
+  AVX-512 BF16, in fp32 on every other machine.
 
 A cell trained on other data or at another precision than the cells done before it would
 pool with them in the report as one configuration's seeds. These checks refuse it, before

@@ -28,7 +28,7 @@ class TrainConfig:
     eval_every: int = 0  # steps between in-training evaluations (0 = none) -> evals.csv
     eval_episodes: int = 5  # episodes per DT-paper target at each in-training evaluation
     device: str = "auto"  # auto | cpu | cuda
-    bf16: str = "auto"  # auto | on | off: bf16 autocast (auto: on where the CPU has AMX, CUDA)
+    bf16: str = "auto"  # auto | on | off: bf16 autocast (auto: CUDA, AMX, AVX-512 BF16)
     threads: int = 0  # torch CPU threads; 0 = all cores
     # exposure matching: a run with context K trains on batches of batch_size ×
     # match_targets / K segments (rounded), so that it sees as many action targets per step
