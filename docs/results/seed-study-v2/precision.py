@@ -2,15 +2,22 @@
 
     python docs/results/seed-study-v2/precision.py docs/results/seed-study-v2 > precision.md
 
-For each cell of `precision/runs` (trained and swept in fp32) and the grid cell of the
-same name (bf16 autocast on an AMX CPU, swept on bf16 weights): the same config, seed and
-dataset, and so the same initial weights and the same batches in the same order; only the
-arithmetic differs. Printed, per weights (final, step 6000, step 3000): the normalized
-score at the DT paper's target 3,600 in both precisions and bf16 − fp32, paired by reset
+Two controls, each a folder of cells trained and swept in fp32 (`runs/`), paired with the
+grid cell of the same name in bf16 autocast (swept on bf16 weights): the same config, seed
+and dataset, so the same initial weights and the same batches in the same order; only the
+arithmetic differs.
+- `precision/`: hopper-medium-replay, fp32 on an AVX2 EPYC against the grid's cells on an
+  AMX Xeon;
+- `precision-halfcheetah/`: halfcheetah's first cells, made in fp32 on an AVX-512 BF16 EPYC
+  before bf16 "auto" turned bf16 on there, against the grid's bf16 cells of the same kind
+  of machine.
+Printed per control and per weights (final, step 6000, step 3000): the normalized score at
+the report's headline target (the DT paper's high target for the env: hopper 3,600,
+halfcheetah 12,000, walker2d 5,000) in both precisions and bf16 − fp32, paired by reset
 seed, with a 95% bootstrap interval over the 20 episodes; beside it, for scale, the grid's
 seed 1 − seed 0 of the same configuration in bf16 (paired the same way). Then the training
-loss: bf16 / fp32 at the first logged step and at the last. Then the rule of
-precision/README.md on the mean of the final weights' differences over the pairs.
+loss: bf16 / fp32 at the first logged step and at the last. Then, per control, the rule of
+precision/README.md on the mean of the final weights' differences over its pairs.
 """
 
 from __future__ import annotations
@@ -23,15 +30,25 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-HEADLINE = 3600.0
+CONTROLS = (
+    ("precision", "hopper-medium-replay: fp32 on an AVX2 EPYC, bf16 on the AMX Xeon"),
+    ("precision-halfcheetah", "halfcheetah: fp32 and bf16 on the same AVX-512 BF16 EPYC"),
+)
 TOLERANCE = 5.0  # normalized: dtbench.analysis.boundary's "no effect"
 WEIGHTS = (("sweep", "final"), ("sweep-step6000", "step 6000"), ("sweep-step3000", "step 3000"))
+
+
+def headline(cell: str) -> float:
+    """The report's headline target for the cell's env: the DT paper's high target."""
+    from dtbench.envs import get_env
+
+    return max(get_env(cell.split("-")[0]).dt_targets)
 
 
 def episodes(run: Path, folder: str) -> pd.Series:
     """Normalized return at the headline target, indexed by reset seed."""
     e = pd.read_csv(run / folder / "episodes.csv")
-    e = e[np.isclose(e.target, HEADLINE)]
+    e = e[np.isclose(e.target, headline(run.name))]
     return e.set_index("seed").normalized.sort_index()
 
 
@@ -48,7 +65,16 @@ def loss(run: Path) -> pd.Series:
 
 
 def main(root: Path) -> str:
-    grid, control = root / "grid" / "runs", root / "precision" / "runs"
+    out = []
+    for folder, title in CONTROLS:
+        if (root / folder / "runs").is_dir():
+            out += [f"## {folder}/: {title}", "", *compare(root / "grid" / "runs", root / folder)]
+            out.append("")
+    return "\n".join(out).rstrip()
+
+
+def compare(grid: Path, where: Path) -> list[str]:
+    control = where / "runs"
     lines = [
         "| cell | weights | bf16 | fp32 | bf16 − fp32 [95%] | seed 1 − seed 0, bf16 [95%] |",
         "|---|---|---|---|---|---|",
@@ -107,7 +133,9 @@ def main(root: Path) -> str:
             f"Mean bf16 − fp32 over {len(finals)} pairs, final weights: {m:+.1f} "
             f"[{lo:+.1f}, {hi:+.1f}] (t over pairs): **{verdict}** (rule: precision/README.md).",
         ]
-    return "\n".join(lines)
+    else:
+        lines += ["", f"{len(finals)} pair(s) with a swept grid twin so far: no verdict."]
+    return lines
 
 
 if __name__ == "__main__":
