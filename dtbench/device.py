@@ -47,9 +47,9 @@ def cpu_has_amx() -> bool:
 @functools.cache
 def cpu_has_fast_bf16() -> bool:
     """bf16 matmuls in hardware: AMX tiles, or AVX-512 BF16 dot products (`avx512_bf16`,
-    e.g. AMD Zen 4). On an AVX-512 BF16 EPYC without AMX, bf16 autocast ran a paper-size
-    DT training step 1.8× as fast as fp32 (DDT and BC 1.6–1.7×, RvS 2.4×) and a sweep
-    1.7×; without either, bf16 is emulated and slower than fp32 (docs/benchmarks.md)."""
+    e.g. AMD Zen 4). On an AVX-512 BF16 EPYC without AMX, bf16 autocast trained paper-size
+    DT, DDT and BC 1.6–1.7× as fast as fp32 at one thread (RvS 2.2×) and swept 1.7–1.8× as
+    fast; without either, bf16 is emulated and slower than fp32 (docs/benchmarks.md)."""
     return bool({"amx_bf16", "avx512_bf16"} & _cpu_flags())
 
 
