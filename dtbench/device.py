@@ -30,12 +30,23 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _cpu_flags() -> set[str]:
+@functools.cache
+def cpu_info() -> dict[str, str]:
+    """The first processor's fields of /proc/cpuinfo ("model name", "flags", …); {} where
+    there is none."""
+    info: dict[str, str] = {}
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        return set()
-    return next((set(ln.split()) for ln in text.splitlines() if ln.startswith("flags")), set())
+        return info
+    for ln in text.splitlines():
+        key, _, value = ln.partition(":")
+        info.setdefault(key.strip(), value.strip())
+    return info
+
+
+def _cpu_flags() -> set[str]:
+    return set(cpu_info().get("flags", "").split())
 
 
 @functools.cache

@@ -40,17 +40,10 @@ def machine() -> dict[str, str | bool | None]:
 
     import torch
 
-    from dtbench.device import cpu_has_amx
+    from dtbench.device import cpu_has_amx, cpu_info
 
-    cpu, info = platform.processor() or platform.machine(), {}
-    try:
-        with open("/proc/cpuinfo") as f:
-            for ln in f:
-                key, _, value = ln.partition(":")
-                info.setdefault(key.strip(), value.strip())
-    except OSError:
-        pass
-    cpu = info.get("model name", cpu)
+    info = cpu_info()
+    cpu = info.get("model name", platform.processor() or platform.machine())
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
     out = {"cpu": cpu, "amx": cpu_has_amx(), "gpu": gpu}
     # one model name ("AMD EPYC") covers processors that collect different data: the
