@@ -37,6 +37,11 @@ bootstrap = 20
 """
 
 
+# A study whose subject is not the worker pool runs with `--workers 1`: its cells run in this
+# process, not in two spawned workers that each import torch, gymnasium and mujoco first
+# (seconds each, most of a tiny study's time).
+
+
 def tiny(tmp_path, steps=40, variants="", name="tiny.toml") -> Path:
     p = tmp_path / name
     p.write_text(TINY.format(steps=steps, variants=variants))
@@ -218,8 +223,9 @@ def test_sigterm_stops_a_study_at_once(tmp_path):
 def test_killed_study_restarts_to_the_same_results(tmp_path):
     study = tiny(tmp_path, steps=400)
     ref = tmp_path / "ref"
-    run_study(load_study(str(study)), ref)
+    run_study(load_study(str(study)), ref, workers=1)  # in this process: the same results
     out = tmp_path / "killed"
+    shutil.copytree(ref / "datasets", out / "datasets")  # killed while training, not collecting
     env = {**os.environ, "DTBENCH_HOME": str(tmp_path / "home")}
     cmd = [sys.executable, "-m", "dtbench", "study", str(study), "--out", str(out)]
     p = subprocess.Popen(
@@ -268,8 +274,9 @@ def test_ray_executor_runs_the_smoke_study_like_the_local_one(tmp_path, monkeypa
     # niceness 15 (at which they crawl beside any other load)
     assert {c["niceness"] for c in cells.values()} == {os.nice(0)}
     monkeypatch.setattr(cells_module, "run_cell", real)
-    # the same cells through the local executor give the same tables
-    run_study(small(), tmp_path / "local")
+    # the same cells through the local executor (in this process) give the same tables
+    shutil.copytree(tmp_path / "ray" / "datasets", tmp_path / "local" / "datasets")
+    run_study(small(), tmp_path / "local", workers=1)
     a, b = sweeps(tmp_path / "local"), sweeps(tmp_path / "ray")
     assert len(a) == 2
     for k in a:
@@ -401,13 +408,13 @@ def test_a_second_study_on_the_same_directory_is_refused(cli, tmp_path):
     )
     try:
         assert holder.stdout.readline().strip() == "locked"
-        r = cli("study", tiny(tmp_path), "--out", out)
+        r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1)
         assert r.code == 2 and "in use by another study (pid" in r.err
         assert not (out / "study.json").exists()
     finally:
         holder.kill()
         holder.wait()
-    r = cli("study", tiny(tmp_path), "--out", out)  # the dead holder's lock is gone
+    r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1)  # the dead holder's lock is gone
     assert r.code == 0, r.err
 
 
@@ -440,7 +447,7 @@ def test_status_reports_a_study_without_running_it(cli, tmp_path):
     out = tmp_path / "out"
     r = cli("study", tiny(tmp_path), "--out", out, "--status")
     assert r.code == 2 and "no study in" in r.err
-    assert cli("study", tiny(tmp_path), "--out", out).code == 0
+    assert cli("study", tiny(tmp_path), "--out", out, "--workers", 1).code == 0
     before = (out / "study.json").read_text()
     r = cli("study", tiny(tmp_path), "--out", out, "--status")
     assert r.code == 0, r.err
@@ -565,9 +572,9 @@ def test_done_cells_are_recorded_at_once_started_ones_go_first_and_running_shows
 @pytest.mark.slow
 def test_a_cell_whose_folder_holds_another_config_is_refused_not_overwritten(cli, tmp_path):
     out = tmp_path / "out"
-    assert cli("study", tiny(tmp_path), "--out", out).code == 0
+    assert cli("study", tiny(tmp_path), "--out", out, "--workers", 1).code == 0
     weights = {p: p.read_bytes() for p in out.glob("runs/*/model.safetensors")}
-    r = cli("study", tiny(tmp_path, steps=60, name="longer.toml"), "--out", out)
+    r = cli("study", tiny(tmp_path, steps=60, name="longer.toml"), "--out", out, "--workers", 1)
     assert r.code == 1
     state = json.loads((out / "study.json").read_text())["cells"]
     assert all(
@@ -627,13 +634,13 @@ def test_a_study_refuses_a_cell_at_another_precision_than_its_done_cells(cli, tm
     AVX-512 BF16 or CUDA, fp32 elsewhere) would pool cells of two precisions: refused before
     any work, with exit 2; at the done cells' precision it goes on."""
     out = tmp_path / "out"
-    assert cli("study", tiny(tmp_path), "--out", out).code == 0
+    assert cli("study", tiny(tmp_path), "--out", out, "--workers", 1).code == 0
     dt, ddt = out / "runs" / "hopper-random__dt__seed0", out / "runs" / "hopper-random__ddt__seed0"
     here = json.loads((dt / "run.json").read_text())["precision"]
     shutil.rmtree(ddt)  # a cell left to train
     meta = json.loads((dt / "run.json").read_text())
     (dt / "run.json").write_text(json.dumps({**meta, "precision": _other(here)}))
-    r = cli("study", tiny(tmp_path), "--out", out)
+    r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1)
     assert r.code == 2, r.err
     assert f"1 hopper cells of this study trained in {_other(here)} (e.g. {dt.name})" in r.err
     assert f"{ddt.name} would train in {here}" in r.err
@@ -644,12 +651,12 @@ def test_a_study_refuses_a_cell_at_another_precision_than_its_done_cells(cli, tm
     sweep = json.loads((dt / "sweep" / "sweep.json").read_text())
     sweep["protocol"]["precision"] = "fp32" if here != "fp32" else "bf16 weights"
     (dt / "sweep" / "sweep.json").write_text(json.dumps(sweep))
-    r = cli("study", tiny(tmp_path), "--out", out)
+    r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1)
     assert r.code == 2 and f"trained in {_other(here)}" in r.err and not ddt.exists()
     # the same machine kind as the done cells: the study goes on
     sweep["protocol"]["precision"] = "fp32" if here == "fp32" else "bf16 weights"
     (dt / "sweep" / "sweep.json").write_text(json.dumps(sweep))
-    r = cli("study", tiny(tmp_path), "--out", out)
+    r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1)
     assert r.code == 0, r.err
     assert json.loads((ddt / "run.json").read_text())["precision"] == here
 
@@ -696,7 +703,7 @@ def test_a_study_refuses_data_collected_again_that_differ_from_its_cells(cli, tm
     from dtbench.envs import get_env
 
     out = tmp_path / "out"
-    assert cli("study", tiny(tmp_path), "--out", out).code == 0
+    assert cli("study", tiny(tmp_path), "--out", out, "--workers", 1).code == 0
     ddt = out / "runs" / "hopper-random__ddt__seed0"
     shutil.rmtree(ddt)
     data = out / "datasets" / "hopper-random.hdf5"
@@ -705,13 +712,13 @@ def test_a_study_refuses_data_collected_again_that_differ_from_its_cells(cli, tm
     with h5py.File(data, "r+") as f:
         f.attrs["seed"] = 0
     before = data.read_bytes()
-    r = cli("study", tiny(tmp_path), "--out", out)
+    r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1)
     assert r.code == 2, r.err
     assert "is not the hopper-random data 1 cells of this study trained on" in r.err
     assert not ddt.exists() and data.read_bytes() == before
     # the study's own data again (a machine of the kind that made its cells): it goes on
     data.unlink()
-    r = cli("study", tiny(tmp_path), "--out", out)
+    r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1)
     assert r.code == 0, r.err
     assert ddt.is_dir()
 
@@ -728,7 +735,7 @@ def test_data_of_another_machine_are_refused_before_the_next_collection(cli, tmp
     toml = tmp_path / "two.toml"
     toml.write_text(tiny(tmp_path).read_text().replace('["random"]', '["random", "medium"]'))
     out = tmp_path / "out"
-    assert cli("study", toml, "--out", out).code == 0
+    assert cli("study", toml, "--out", out, "--workers", 1).code == 0
     medium = out / "datasets" / "hopper-medium.hdf5"
     random = out / "datasets" / "hopper-random.hdf5"
     for level in ("random", "medium"):  # a cell left to train on each dataset
@@ -737,7 +744,7 @@ def test_data_of_another_machine_are_refused_before_the_next_collection(cli, tmp
     save(build_dataset(get_env("hopper"), "random", 2000, seed=1), random)
     with h5py.File(random, "r+") as f:
         f.attrs["seed"] = 0
-    r = cli("study", toml, "--out", out)
+    r = cli("study", toml, "--out", out, "--workers", 1)
     assert r.code == 2 and "is not the hopper-random data" in r.err, r.err
     assert not medium.exists()
 
