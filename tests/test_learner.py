@@ -230,7 +230,7 @@ def test_learner_bench_measures_every_variant(monkeypatch):
     from dtbench.bench import collect as bench
 
     monkeypatch.setattr(bench, "_sb3_rate", lambda *a: 10.0)
-    res = bench.bench_learner("hopper", steps=450, warm=100)  # timed from step 500 to 550
+    res = bench.bench_learner("hopper", steps=50, warm=50)  # timed from step 55 to 100
     rates = res["updates_per_s"]
     assert rates["sb3"] == 10.0 and rates["dtbench_fp32"] > 0
     assert res["ratio_vs_sb3"]["dtbench_fp32"] == pytest.approx(rates["dtbench_fp32"] / 10)

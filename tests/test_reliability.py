@@ -440,5 +440,5 @@ def test_the_wheel_lists_every_package():
 
 def test_bench_collect_refuses_too_few_learner_steps_before_any_work(cli):
     one_line_error(
-        cli("bench", "collect", "--learner-steps", 300, "--transitions", 8), "--learner-steps 300"
+        cli("bench", "collect", "--learner-steps", 50, "--transitions", 8), "--learner-steps 50"
     )

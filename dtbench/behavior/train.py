@@ -50,9 +50,11 @@ def train_group(
     progress=None,
     bf16: bool | None = None,
     eval_every: int | None = None,
+    progress_every: int = 500,
 ) -> list[dict]:
     """Train (or continue) one SAC learner per (env, work dir), in lockstep, to the recipe's
-    total steps. Every learner in a group has the same recipe and the same steps done."""
+    total steps. Every learner in a group has the same recipe and the same steps done.
+    `progress` (a rich Progress) is updated every `progress_every` steps and at the end."""
     works = [Path(w) for w in works]
     if len({str(w.resolve()) for w in works}) != len(works):
         raise UserError("each learner of a group needs its own directory")
@@ -186,7 +188,7 @@ def train_group(
                 )
         if n % recipe.checkpoint_every == 0 or n == recipe.total_steps:
             checkpoint(n)
-        if tasks and (n % 500 == 0 or n == recipe.total_steps):
+        if tasks and (n % progress_every == 0 or n == recipe.total_steps):
             now = time.perf_counter()
             sps = (n - n_mark) / max(now - t_mark, 1e-9)
             t_mark, n_mark = now, n

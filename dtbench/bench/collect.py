@@ -84,15 +84,15 @@ def _dtbench_rate(names: list[str], warm: int, steps: int, bf16: bool) -> float:
         total_steps=warm + steps, learning_starts=warm, eval_every=10**9, checkpoint_every=10**9
     )
     clock = _Clock()
+    every = max(1, steps // 10)  # timed from the first mark after warm-up: >= 90% of steps
     with tempfile.TemporaryDirectory() as d:
         envs = [get_env(n) for n in names]
-        train_group(envs, [Path(d) / n for n in names], recipe, clock, bf16=bf16)
+        train_group(
+            envs, [Path(d) / n for n in names], recipe, clock, bf16=bf16, progress_every=every
+        )
     after = [m for m in clock.marks if m[0] > warm]
     if len(after) < 2:
-        raise UserError(
-            f"{steps} learner steps after {warm} are too few to time: the learner reports its "
-            "progress every 500 steps"
-        )
+        raise UserError(f"{steps} learner steps after {warm} are too few to time: give at least 2")
     (n0, t0), (n1, t1) = after[0], after[-1]
     return (n1 - n0) * len(names) / (t1 - t0)
 

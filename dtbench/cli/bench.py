@@ -126,10 +126,10 @@ def bench_collect_cmd(
         raise UserError(
             "--num-envs, --repeats >= 1, --transitions >= --num-envs, --learner-steps >= 0"
         )
-    if 0 < learner_steps < 1000:
+    if 0 < learner_steps < 100:
         raise UserError(
-            f"--learner-steps {learner_steps}: give 0 or at least 1000 (the learner's rate is "
-            "read from its progress, which it reports every 500 steps)"
+            f"--learner-steps {learner_steps}: give 0 or at least 100 (fewer updates are too "
+            "few to time)"
         )
     res = bench_collect(get_env(env).name, num_envs, transitions, repeats)
     if learner_steps:
