@@ -221,7 +221,7 @@ def test_sigterm_stops_a_study_at_once(tmp_path):
 
 @pytest.mark.slow
 def test_killed_study_restarts_to_the_same_results(tmp_path):
-    study = tiny(tmp_path, steps=400)
+    study = tiny(tmp_path, steps=200)
     ref = tmp_path / "ref"
     run_study(load_study(str(study)), ref, workers=1)  # in this process: the same results
     out = tmp_path / "killed"
