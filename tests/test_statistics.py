@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from dtbench.analysis.aggregate import aggregate_table, improvement_table
-from dtbench.analysis.paired import difference
+from dtbench.analysis.paired import _matrix, difference
 
 
 def episodes(effect, difficulty, seeds=3, targets=(50.0,), noise=0.5, rng=None, reset0=0):
@@ -34,6 +34,22 @@ def test_pairing_by_initial_state_changes_the_answer():
     assert not unpaired.paired and "unpaired" in unpaired.method
     assert unpaired.diff == pytest.approx(paired.diff)
     assert unpaired.ci_low < 0 < unpaired.ci_high and unpaired.p > 0.05
+
+
+def test_the_pair_matrix_is_pandas_pivot_table():
+    """Repeated pairs averaged, a pair a seed lacks NaN, NaN values left out (a seed or a
+    pair with nothing else drops out), seeds and (target, reset) pairs sorted."""
+    rng = np.random.default_rng(3)
+    eps = episodes(0.0, rng.normal(0, 10, 6), seeds=4, targets=(90.0, 30.0, 60.0), rng=rng)
+    eps = pd.concat([eps, eps.iloc[:7].assign(value=lambda d: d.value + 5.0)])  # repeats
+    eps = eps.drop(index=eps.index[20:23]).sample(frac=1.0, random_state=0)  # missing pairs
+    eps.loc[eps.train_seed == 3, "value"] = np.nan  # a seed with no value: gone
+    eps.loc[(eps.target == 30.0) & (eps.reset == 2), "value"] = np.nan  # a pair: gone
+    wide = eps.pivot_table(index="train_seed", columns=["target", "reset"], values="value")
+    m, keys = _matrix(eps)
+    assert keys == list(wide.columns) and len(keys) == 3 * 6 - 1 and m.shape == (3, 17)
+    np.testing.assert_allclose(m, wide.to_numpy())  # NaN where pandas has NaN
+    assert np.isnan(m).sum() > 0
 
 
 def test_no_difference_covers_zero():
