@@ -74,7 +74,7 @@ def test_aggregates_match_rliables_own_functions():
         "rvs": rng.uniform(0, 120, (3, 9)),  # fewer runs: drawn resample by resample
         "bc": rng.uniform(10, 70, (5, 9)),
     }
-    table = aggregate_table(scores, reps=300).set_index(["model", "metric"])
+    table = aggregate_table(scores, reps=100).set_index(["model", "metric"])
 
     def fn(x):
         return np.array(
@@ -87,20 +87,20 @@ def test_aggregates_match_rliables_own_functions():
         )
 
     np.random.seed(0)
-    point, ci = rly.get_interval_estimates(scores, fn, reps=300)
+    point, ci = rly.get_interval_estimates(scores, fn, reps=100)
     for name in scores:
         for i, metric in enumerate(METRICS):
             row = table.loc[(name, metric)]
             assert row["value"] == pytest.approx(point[name][i])
             assert (row["ci_low"], row["ci_high"]) == pytest.approx(tuple(ci[name][:, i]))
             assert row["ci_low"] < row["ci_high"]
-    imp = improvement_table(scores, reps=300).set_index(["a", "b"])
+    imp = improvement_table(scores, reps=100).set_index(["a", "b"])
     names = list(scores)
     pairs = {
         f"{a}|{b}": (scores[a], scores[b]) for i, a in enumerate(names) for b in names[i + 1 :]
     }
     np.random.seed(0)
-    point, ci = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=300)
+    point, ci = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=100)
     for key in pairs:
         a, b = key.split("|")
         lo, hi = np.asarray(ci[key]).ravel()[:2]
@@ -111,9 +111,9 @@ def test_aggregates_match_rliables_own_functions():
         )
     taus = np.linspace(0, 130, 41)
     np.random.seed(0)
-    dist, bands = performance_profiles(scores, taus, reps=200)
+    dist, bands = performance_profiles(scores, taus, reps=100)
     np.random.seed(0)
-    want, want_bands = rly.create_performance_profile(scores, taus, reps=200)
+    want, want_bands = rly.create_performance_profile(scores, taus, reps=100)
     for name in scores:
         np.testing.assert_allclose(dist[name], want[name])
         np.testing.assert_allclose(bands[name], want_bands[name])
