@@ -40,17 +40,19 @@ class Difference:
 def _matrix(eps: pd.DataFrame) -> tuple[np.ndarray, list]:
     """(training seeds × pairs) of normalized returns, pairs sorted by (target, reset): the
     mean where a pair repeats, NaN where a seed lacks it, NaN values left out — what
-    DataFrame.pivot_table gives, at a third of its cost (a report makes thousands)."""
+    DataFrame.pivot_table gives, in numpy (docs/benchmarks.md: a report makes thousands)."""
     eps = eps[eps["value"].notna()]
     seeds, row = np.unique(eps["train_seed"].to_numpy(), return_inverse=True)
-    keys = pd.MultiIndex.from_arrays([eps["target"].to_numpy(), eps["reset"].to_numpy()])
-    col, pairs = pd.factorize(keys, sort=True)
+    targets, t = np.unique(eps["target"].to_numpy(), return_inverse=True)
+    resets, r = np.unique(eps["reset"].to_numpy(), return_inverse=True)
+    pairs, col = np.unique(t * len(resets) + r, return_inverse=True)  # sorted by (target, reset)
     total = np.zeros((len(seeds), len(pairs)))
     count = np.zeros_like(total)
     np.add.at(total, (row, col), eps["value"].to_numpy(float))
     np.add.at(count, (row, col), 1.0)
+    keys = [(targets[k // len(resets)].item(), resets[k % len(resets)].item()) for k in pairs]
     with np.errstate(invalid="ignore"):
-        return total / count, list(pairs)
+        return total / count, keys
 
 
 def difference(a: pd.DataFrame, b: pd.DataFrame, n_boot: int = N_BOOT, seed: int = 0) -> Difference:
