@@ -123,6 +123,14 @@ def check_data(cells: list[Job], datasets: dict[str, Path]) -> None:
             )
 
 
+def cpu_label(meta: dict, missing: str = "not recorded") -> str:
+    """The CPU a run's run.json records, as "MODEL NAME (family F model M, ISA)": one model
+    name covers several kinds of processor."""
+    m = meta.get("machine") or {}
+    kind = ", ".join(m[k] for k in ("cpu_id", "isa") if m.get(k))
+    return (m.get("cpu") or missing) + (f" ({kind})" if kind else "")
+
+
 def made_on(out: Path, cells: dict[str, dict]) -> dict[str, dict[str, Any]]:
     """Per env, what its cells with a run trained in and on which CPUs: {env: {"precision":
     {name: cells}, "cpu": {model: cells}}} (a run made before run.json recorded its machine
@@ -137,9 +145,6 @@ def made_on(out: Path, cells: dict[str, dict]) -> dict[str, dict[str, Any]]:
         env = got.setdefault(name_parts(name)[0], {"precision": {}, "cpu": {}})
         for prec in dict.fromkeys(run_precisions(run, meta)):
             env["precision"][prec] = env["precision"].get(prec, 0) + 1
-        m = meta.get("machine") or {}
-        cpu = m.get("cpu") or "not recorded"
-        kind = ", ".join(m[k] for k in ("cpu_id", "isa") if m.get(k))
-        cpu += f" ({kind})" if kind else ""
+        cpu = cpu_label(meta)
         env["cpu"][cpu] = env["cpu"].get(cpu, 0) + 1
     return got

@@ -21,7 +21,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from dtbench.study.consistency import run_precisions
+from dtbench.study.consistency import cpu_label, run_precisions
 from dtbench.study.spec import name_parts
 from dtbench.study.state import cell_estimates
 
@@ -37,9 +37,7 @@ def machine(run: Path) -> str:
         meta = json.loads((run / "run.json").read_text())
     except (OSError, ValueError):
         return "no run.json"
-    m = meta.get("machine") or {}
-    kind = ", ".join(m[k] for k in ("cpu_id", "isa") if m.get(k))
-    cpu = (m.get("cpu") or "a CPU not recorded") + (f" ({kind})" if kind else "")
+    cpu = cpu_label(meta, missing="a CPU not recorded")
     return f"{' + '.join(run_precisions(run, meta)) or 'precision not recorded'} on {cpu}"
 
 
