@@ -75,3 +75,17 @@ def test_out_is_written_whole_and_a_folder_without_a_study_is_refused(tmp_path, 
     assert "holds no study.json" in err and err.count("\n") == 1
     assert target.read_text().startswith("# seed-study-v2")  # kept
     assert walltimes.main([str(out), "--out"]) == 2
+
+
+def test_by_default_a_moved_env_is_tabled_once_its_folder_exists(tmp_path, monkeypatch, capsys):
+    out = study(tmp_path)
+    moved = tmp_path / "walker2d-avx2"
+    monkeypatch.setattr(walltimes, "DEFAULT", [out])
+    monkeypatch.setattr(walltimes, "MOVED", [moved, tmp_path / "hopper-amx"])
+    assert walltimes.main([]) == 0
+    assert "walker2d-avx2" not in capsys.readouterr().out
+    moved.mkdir()
+    (moved / "study.json").write_text((out / "study.json").read_text())
+    assert walltimes.main([]) == 0
+    text = capsys.readouterr().out
+    assert "## `walker2d-avx2/`" in text and "hopper-amx" not in text

@@ -2,14 +2,15 @@
 
     python docs/results/seed-study-v2/walltimes.py [STUDY_DIR ...] [--out FILE]
 
-A STUDY_DIR is a study's output directory (default: budget/, precision/ and grid/ beside this
-file). For each, every done cell's training and sweep seconds (study.json; a cell resumed
-from a checkpoint counts its whole training, over every session) and the precision and CPU
-it trained in (its run.json) are tabled per env and configuration (the cell name less its
-dataset and seed), with each dataset's collection time and, for a study not yet finished,
-the core-hours its cells still need as `dtbench study --status` estimates them. Cells ran
-two at a time on a 2-core machine, one core each, so a cell's seconds are core-seconds.
-With --out the tables go to FILE (written whole, then renamed into place), else to stdout.
+A STUDY_DIR is a study's output directory (default: budget/, precision/ and grid/ beside
+this file, and the folders move_env.py filled, once there). For each, every done cell's
+training and sweep seconds (study.json; a cell resumed from a checkpoint counts its whole
+training, over every session) and the precision and CPU it trained in (its run.json) are
+tabled per env and configuration (the cell name less its dataset and seed), with each
+dataset's collection time and, for a study not yet finished, the core-hours its cells still
+need as `dtbench study --status` estimates them. Cells ran two at a time on a 2-core
+machine, one core each, so a cell's seconds are core-seconds. With --out the tables go to
+FILE (written whole, then renamed into place), else to stdout.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from dtbench.study.state import cell_estimates
 
 HERE = Path(__file__).parent
 DEFAULT = [HERE / "budget", HERE / "precision", HERE / "grid"]
+MOVED = [HERE / "walker2d-avx2", HERE / "hopper-amx"]  # cells taken out by move_env.py
 
 
 def machine(run: Path) -> str:
@@ -105,7 +107,7 @@ def main(args: list[str]) -> int:
             return 2
         target = Path(args[i + 1])
         args = args[:i] + args[i + 2 :]
-    dirs = [Path(a) for a in args] or DEFAULT
+    dirs = [Path(a) for a in args] or DEFAULT + [d for d in MOVED if (d / "study.json").is_file()]
     for d in dirs:
         if not (d / "study.json").is_file():
             print(f"walltimes.py: {d} holds no study.json", file=sys.stderr)

@@ -1,0 +1,95 @@
+"""Take one env's cells out of the grid, so that the study makes them again on another kind
+of machine (README.md, "If an env's kind of machine does not come back"):
+
+    python docs/results/seed-study-v2/move_env.py GRID_DIR ENV DEST_DIR
+
+Every run of ENV under GRID_DIR/runs/ moves, unchanged, to DEST_DIR/runs/; DEST_DIR/study.json
+keeps their study.json entries and ENV's dataset records (what they cost, where their data
+were collected), so that walltimes.py can still table them. In GRID_DIR/study.json those
+cells go back to plain pending and ENV's dataset records go: the next `dtbench study --env
+ENV` collects ENV's data on its own machine and trains every cell from step 0. Refused, with
+nothing changed, while a study runs in GRID_DIR, for an env with no cell there, or where
+DEST_DIR already holds a run of the same name. Both study.json files are written whole and
+renamed into place before any run moves, so a run stopped half-way is finished by running it
+again. It prints the `git add` that records the move.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from dtbench.fsutil import write_json
+from dtbench.study.spec import name_parts
+from dtbench.study.state import STATE, lock_holder
+
+
+class Refused(Exception):
+    pass
+
+
+def move(grid: Path, env: str, dest: Path) -> list[str]:
+    """Moves ENV's cells; returns the names of the runs moved."""
+    path = grid / STATE
+    if not path.is_file():
+        raise Refused(f"no study in {grid} (it has no {STATE})")
+    if (holder := lock_holder(grid)) is not None:
+        raise Refused(f"{grid} is in use by a study ({holder}); stop it first")
+    doc = json.loads(path.read_text())
+    names = [n for n in doc.get("cells", {}) if name_parts(n)[0] == env]
+    if not names:
+        envs = sorted({name_parts(n)[0] for n in doc.get("cells", {})})
+        raise Refused(f"no {env} cell in {grid} (its envs: {', '.join(envs) or 'none'})")
+    runs = [n for n in names if (grid / "runs" / n).is_dir()]
+    clash = [n for n in runs if (dest / "runs" / n).exists()]
+    if clash:
+        raise Refused(f"{dest / 'runs' / clash[0]} exists; nothing moved")
+    kept_path = dest / STATE
+    kept = json.loads(kept_path.read_text()) if kept_path.is_file() else {}
+    kept_cells = kept.get("cells", {})
+    for n in names:  # what was made; a cell that never ran, or one a stopped move already
+        c = doc["cells"][n]  # reset (its record is in DEST), has nothing to add
+        if c != {"status": "pending"} or (n in runs and n not in kept_cells):
+            kept_cells[n] = c
+    keys = [k for k in doc.get("datasets", {}) if k.split("-", 1)[0] == env]
+    kept_data = {**kept.get("datasets", {}), **{k: doc["datasets"][k] for k in keys}}
+    dest.mkdir(parents=True, exist_ok=True)
+    write_json(
+        kept_path,
+        {
+            "name": doc.get("name"),
+            "moved_from": str(grid),
+            "datasets": kept_data,
+            "cells": kept_cells,
+        },
+    )
+    for n in names:
+        doc["cells"][n] = {"status": "pending"}
+    for k in keys:
+        del doc["datasets"][k]
+    write_json(path, doc)
+    (dest / "runs").mkdir(exist_ok=True)
+    for n in runs:
+        shutil.move(grid / "runs" / n, dest / "runs" / n)
+    return runs
+
+
+def main(args: list[str]) -> int:
+    if len(args) != 3:
+        print("usage: move_env.py GRID_DIR ENV DEST_DIR", file=sys.stderr)
+        return 2
+    grid, env, dest = Path(args[0]), args[1], Path(args[2])
+    try:
+        runs = move(grid, env, dest)
+    except Refused as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"moved {len(runs)} {env} runs to {dest / 'runs'}; their cells are pending in {grid}")
+    print(f"record it: git add -A -- {grid / STATE} {dest} '{grid / 'runs'}/{env}-*'")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
