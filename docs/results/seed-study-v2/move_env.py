@@ -16,12 +16,12 @@ again. It prints the `git add` that records the move.
 
 from __future__ import annotations
 
-import json
 import shutil
 import sys
 from pathlib import Path
 
-from dtbench.fsutil import write_json
+from dtbench.errors import UserError
+from dtbench.fsutil import read_json, write_json
 from dtbench.study.spec import name_parts
 from dtbench.study.state import STATE, lock_holder
 
@@ -37,7 +37,7 @@ def move(grid: Path, env: str, dest: Path) -> list[str]:
         raise Refused(f"no study in {grid} (it has no {STATE})")
     if (holder := lock_holder(grid)) is not None:
         raise Refused(f"{grid} is in use by a study ({holder}); stop it first")
-    doc = json.loads(path.read_text())
+    doc = read_json(path)
     names = [n for n in doc.get("cells", {}) if name_parts(n)[0] == env]
     if not names:
         envs = sorted({name_parts(n)[0] for n in doc.get("cells", {})})
@@ -47,13 +47,13 @@ def move(grid: Path, env: str, dest: Path) -> list[str]:
     if clash:
         raise Refused(f"{dest / 'runs' / clash[0]} exists; nothing moved")
     kept_path = dest / STATE
-    kept = json.loads(kept_path.read_text()) if kept_path.is_file() else {}
+    kept = read_json(kept_path) if kept_path.is_file() else {}
     kept_cells = kept.get("cells", {})
     for n in names:  # what was made; a cell that never ran, or one a stopped move already
         c = doc["cells"][n]  # reset (its record is in DEST), has nothing to add
         if c != {"status": "pending"} or (n in runs and n not in kept_cells):
             kept_cells[n] = c
-    keys = [k for k in doc.get("datasets", {}) if k.split("-", 1)[0] == env]
+    keys = [k for k in doc.get("datasets", {}) if name_parts(k)[0] == env]
     kept_data = {**kept.get("datasets", {}), **{k: doc["datasets"][k] for k in keys}}
     dest.mkdir(parents=True, exist_ok=True)
     write_json(
@@ -83,7 +83,7 @@ def main(args: list[str]) -> int:
     grid, env, dest = Path(args[0]), args[1], Path(args[2])
     try:
         runs = move(grid, env, dest)
-    except Refused as e:
+    except (Refused, UserError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"moved {len(runs)} {env} runs to {dest / 'runs'}; their cells are pending in {grid}")
