@@ -834,6 +834,52 @@ def test_time_limit_fits_goes_by_the_done_cells_of_each_configuration(tmp_path):
     assert fits(1) == {n.split("__", 1)[1] for n in cells}
 
 
+def test_a_time_limit_goes_by_how_fast_the_running_cells_train_today(tmp_path):
+    """A machine that trains slower today than when the done cells ran (other tenants) must
+    not start a cell that fits only at their pace: the running cells' recent seconds per step
+    against their done twins' scale every estimate; while none has trained enough, 1."""
+    from types import SimpleNamespace
+
+    from dtbench.study.runner import time_limit_fits
+    from dtbench.study.state import todays_pace
+
+    cells = {
+        "hopper-medium__dt__seed0": {"status": "done", "train_s": 400.0, "sweep_s": 0.0},
+        "hopper-medium__bc__seed0": {"status": "done", "train_s": 100.0, "sweep_s": 0.0},
+        "hopper-medium__dt__seed1": {"status": "running"},  # 1 s/step when done: today 2
+        "hopper-medium__bc__seed1": {"status": "pending"},  # 100 s at the done cells' pace
+        "hopper-medium__rvs__seed0": {"status": "running"},  # nothing done to compare with
+    }
+    run = tmp_path / "runs" / "hopper-medium__dt__seed1"
+    run.mkdir(parents=True)
+    (run / "run.json").write_text(json.dumps({"config": {"steps": 400}}))
+    rows = "".join(f"{s},0.5,0.1,0.5,{100 + 2.0 * s}\n" for s in range(100, 301, 100))
+    (run / "metrics.csv").write_text("step,loss,lr,steps_per_s,elapsed_s\n" + rows)
+    state = SimpleNamespace(cells=cells)
+    now = 1000.0
+    bc = SimpleNamespace(cell="hopper-medium__bc__seed1")
+    assert todays_pace(tmp_path, cells, window=200) == pytest.approx(2.0)
+    assert todays_pace(tmp_path, cells, window=1000) == 1.0  # rows span 200 < 500 steps
+    cells["hopper-medium__dt__seed1"]["status"] = "pending"  # not training now: not counted
+    assert todays_pace(tmp_path, cells) == 1.0
+    assert time_limit_fits(tmp_path, state, now + 150, clock=lambda: now)(bc)
+    cells["hopper-medium__dt__seed1"]["status"] = "running"
+    (run / "metrics.csv").write_text(
+        "step,loss,lr,steps_per_s,elapsed_s\n"
+        + "".join(f"{s},0.5,0.1,0.5,{100 + 2.0 * s}\n" for s in range(100, 1001, 100))
+    )
+    assert todays_pace(tmp_path, cells) == pytest.approx(2.0)
+    assert not time_limit_fits(tmp_path, state, now + 150, clock=lambda: now)(bc)
+    assert time_limit_fits(tmp_path, state, now + 200, clock=lambda: now)(bc)
+    # a faster day lets more start: 0.5 s/step against the done cell's 1
+    (run / "metrics.csv").write_text(
+        "step,loss,lr,steps_per_s,elapsed_s\n"
+        + "".join(f"{s},0.5,0.1,2,{0.5 * s}\n" for s in range(100, 1001, 100))
+    )
+    assert time_limit_fits(tmp_path, state, now + 60, clock=lambda: now)(bc)
+    assert not time_limit_fits(tmp_path, state, now + 40, clock=lambda: now)(bc)
+
+
 def test_an_env_without_a_configuration_goes_by_how_slow_it_ran_the_others(tmp_path):
     """A configuration not yet done in an env is costed from the other envs' cells times
     how much longer that env took for the configurations done in both: a slower machine

@@ -111,7 +111,7 @@ def study(
         None,
         "--time-limit",
         help="start no cell that would not finish within this time from now, going by the "
-        "done cells of its configuration (2h, 90m, 1h30m); the rest stay pending",
+        "done cells of its configuration at today's pace (2h, 90m, 1h30m); the rest stay pending",
     ),
     report: bool = typer.Option(
         True,

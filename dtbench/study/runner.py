@@ -24,7 +24,7 @@ from dtbench.study.cells import Job, cell_job, finished_cell, needs_dataset
 from dtbench.study.consistency import check_data, check_precision
 from dtbench.study.executors import local_executor, ray_executor
 from dtbench.study.spec import Cell, Study
-from dtbench.study.state import StateFile, cell_estimates, lock_study
+from dtbench.study.state import StateFile, cell_estimates, lock_study, todays_pace
 
 
 def dataset_path(out: Path, key: str) -> Path:
@@ -192,7 +192,8 @@ def time_limit_fits(out: Path, state: StateFile, deadline: float, clock=time.tim
     Its expected seconds are `cell_estimates`' (the done cells of its configuration, less
     what a started cell has trained), read afresh at each start so that every cell that
     finishes counts; a cell with no done cell of its configuration counts as the longest
-    expected cell, and when no cell has one, cells start (their cost cannot be known)."""
+    expected cell, and when no cell has one, cells start (their cost cannot be known). The
+    seconds are scaled by `todays_pace`: the cells running now, against their done twins."""
 
     def fits(job: Job) -> bool:
         each = cell_estimates(out, state.cells)
@@ -202,7 +203,7 @@ def time_limit_fits(out: Path, state: StateFile, deadline: float, clock=time.tim
             if not known:
                 return True
             s = max(known)
-        return clock() + s <= deadline
+        return clock() + s * todays_pace(out, state.cells) <= deadline
 
     return fits
 

@@ -196,6 +196,40 @@ def cell_estimates(
     return each
 
 
+def todays_pace(out: Path, cells: dict[str, dict], window: int = 1000) -> float:
+    """How much slower (> 1) or faster (< 1) the cells train now than the done cells they
+    are costed by: for each cell running now whose configuration has done cells in its env,
+    its training seconds per step over its last `window` steps (the rows of its metrics.csv)
+    over those cells' median training seconds per step; the median over such cells. A cell
+    counts once its rows span half the window; 1 where none does. The same
+    machine kind can run a quarter slower on a busy day than when its done cells ran, and a
+    time limit that goes by their seconds alone starts cells that overrun it."""
+    import statistics
+
+    train: dict[tuple[str, str], list[float]] = {}
+    for name, c in cells.items():
+        if c.get("status") == "done" and c.get("train_s"):
+            train.setdefault(name_parts(name), []).append(c["train_s"])
+    paces = []
+    for name, c in cells.items():
+        if c.get("status") != "running" or name_parts(name) not in train:
+            continue
+        run = out / "runs" / name
+        try:
+            steps = read_json(run / "run.json")["config"]["steps"]
+            head, *rows = [r.split(",") for r in (run / "metrics.csv").read_text().split()]
+            i, j = head.index("step"), head.index("elapsed_s")
+            last = (int(rows[-1][i]), float(rows[-1][j]))
+            first = next((int(r[i]), float(r[j])) for r in rows if int(r[i]) >= last[0] - window)
+        except (OSError, KeyError, TypeError, ValueError, IndexError, StopIteration, UserError):
+            continue
+        if last[0] - first[0] < window // 2 or last[1] <= first[1] or not steps:
+            continue
+        now = (last[1] - first[1]) / (last[0] - first[0])
+        paces.append(now / (statistics.median(train[name_parts(name)]) / steps))
+    return statistics.median(paces) if paces else 1.0
+
+
 def _elsewhere(cost: dict, env: str, config: str) -> float | None:
     """The median seconds of the configuration's done cells in the envs other than `env`."""
     import statistics
