@@ -201,10 +201,12 @@ def todays_pace(out: Path, cells: dict[str, dict], window: int = 1000) -> float:
     are costed by: for each cell running now whose configuration has done cells in its env,
     its training seconds per step over its last `window` steps (the rows of its metrics.csv)
     over those cells' median training seconds per step; the median over such cells. A cell
-    counts once its rows span half the window; 1 where none does. The same
-    machine kind can run a quarter slower on a busy day than when its done cells ran, and a
-    time limit that goes by their seconds alone starts cells that overrun it."""
+    counts once its rows span half the window; 1 where none does. The same machine kind can
+    run a quarter slower on a busy day than when its done cells ran, and a time limit that
+    goes by their seconds alone starts cells that overrun it."""
     import statistics
+
+    from dtbench.train.rundir import read_metrics
 
     train: dict[tuple[str, str], list[float]] = {}
     for name, c in cells.items():
@@ -217,13 +219,12 @@ def todays_pace(out: Path, cells: dict[str, dict], window: int = 1000) -> float:
         run = out / "runs" / name
         try:
             steps = read_json(run / "run.json")["config"]["steps"]
-            head, *rows = [r.split(",") for r in (run / "metrics.csv").read_text().split()]
-            i, j = head.index("step"), head.index("elapsed_s")
-            last = (int(rows[-1][i]), float(rows[-1][j]))
-            first = next((int(r[i]), float(r[j])) for r in rows if int(r[i]) >= last[0] - window)
-        except (OSError, KeyError, TypeError, ValueError, IndexError, StopIteration, UserError):
+            rows = read_metrics(run)
+            last = (rows[-1]["step"], rows[-1]["elapsed_s"])
+            first = next((r["step"], r["elapsed_s"]) for r in rows if r["step"] >= last[0] - window)
+        except (OSError, KeyError, TypeError, IndexError, UserError):
             continue
-        if last[0] - first[0] < window // 2 or last[1] <= first[1] or not steps:
+        if last[0] - first[0] < window / 2 or last[1] <= first[1] or not steps:
             continue
         now = (last[1] - first[1]) / (last[0] - first[0])
         paces.append(now / (statistics.median(train[name_parts(name)]) / steps))
