@@ -387,6 +387,17 @@ def test_cells_run_seed_major():
     assert {(c.level, c.model, c.context) for c in hop[:12]} == {
         (c.level, c.model, c.context) for c in hop if c.seed == 0
     }
+    # --dataset: one level's cells, alone or with --env (the cells of both)
+    mr = select_cells(s, None, ["hopper-medium-replay"])
+    assert mr and {c.dataset for c in mr} == {"hopper-medium-replay"}
+    assert [c.name for c in select_cells(s, ["hopper"], ["hopper-medium-replay"])] == [
+        c.name for c in mr
+    ]
+    assert len(select_cells(s, None, ["hopper-medium-replay", "halfcheetah-medium"])) == 2 * len(mr)
+    with pytest.raises(UserError, match=r"--dataset hopper-expert: not in study seed-study-cpu"):
+        select_cells(s, None, ["hopper-expert", "hopper-medium-replay"])
+    with pytest.raises(UserError, match="no cell of the study is of both --env and --dataset"):
+        select_cells(s, ["halfcheetah"], ["hopper-medium-replay"])
 
 
 @pytest.mark.slow
@@ -746,7 +757,19 @@ def test_data_of_another_machine_are_refused_before_the_next_collection(cli, tmp
         f.attrs["seed"] = 0
     r = cli("study", toml, "--out", out, "--workers", 1)
     assert r.code == 2 and "is not the hopper-random data" in r.err, r.err
+    assert "only the levels whose data match: --dataset ENV-LEVEL" in r.err
     assert not medium.exists()
+    # a level whose data do match here goes on alone; the refused level is not touched
+    before = random.read_bytes()
+    r = cli("study", toml, "--out", out, "--workers", 1, "--dataset", "hopper-medium")
+    assert r.code == 0, r.err
+    state = json.loads((out / "study.json").read_text())["cells"]
+    assert state["hopper-medium__ddt__seed0"]["status"] == "done"
+    assert state["hopper-random__ddt__seed0"]["status"] == "pending"
+    assert not (out / "runs" / "hopper-random__ddt__seed0").exists()
+    assert random.read_bytes() == before
+    r = cli("study", toml, "--out", out, "--dataset", "hopper-expert")
+    assert r.code == 2 and "--dataset hopper-expert: not in study" in r.err
 
 
 # --- --time-limit: start only the cells that fit -------------------------------------

@@ -101,6 +101,11 @@ def study(
     env: list[str] = typer.Option(
         None, help="run only this env's cells (repeatable); the others stay pending"
     ),
+    dataset: list[str] = typer.Option(
+        None,
+        help="run only this dataset's cells (ENV-LEVEL, e.g. walker2d-medium-replay; "
+        "repeatable; with --env, the cells that match both); the others stay pending",
+    ),
     workers: int = typer.Option(
         None, help="cells at once (local executor) [default: cores / threads_per_cell]"
     ),
@@ -141,7 +146,7 @@ def study(
         raise UserError(f"--workers must be >= 1, got {workers}")
     deadline = None if time_limit is None else time.time() + parse_duration(time_limit)
     s = load_study(name)
-    chosen = {c.name for c in select_cells(s, env)}
+    chosen = {c.name for c in select_cells(s, env, dataset)}
     target = out_dir or default_study_dir(s.name)
     if status:
         st = study_status(target)
@@ -200,6 +205,7 @@ def study(
                 address,
                 live=lambda c: live.update(_cells_table(c)),
                 envs=env,
+                datasets=dataset,
                 workers=workers,
                 deadline=deadline,
                 report=report,
@@ -212,6 +218,7 @@ def study(
             address,
             live=_cell_logger(),
             envs=env,
+            datasets=dataset,
             workers=workers,
             deadline=deadline,
             report=report,

@@ -119,7 +119,8 @@ def check_data(cells: list[Job], datasets: dict[str, Path]) -> None:
                 f"{path} ({here[:20]}…) is not the {key} data {len(set(names))} cells of this "
                 f"study trained on ({fp[:20]}…, e.g. {names[0]}): a collection is bit-exact "
                 "only on the same kind of machine; finish the study on the kind that made its "
-                "cells, or start a new study directory"
+                "cells (here, only the levels whose data match: --dataset ENV-LEVEL), or start "
+                "a new study directory"
             )
 
 

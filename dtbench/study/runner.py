@@ -94,13 +94,27 @@ def prepare_datasets(
     return paths
 
 
-def select_cells(study: Study, envs: list[str] | None) -> list[Cell]:
+def select_cells(
+    study: Study, envs: list[str] | None, datasets: list[str] | None = None
+) -> list[Cell]:
     """The cells to run now, seed-major: every configuration's first seed before any second
     one, so that a study stopped part-way has the whole grid at fewer seeds. `envs` limits
-    the run to those envs (the others stay pending in study.json)."""
+    the run to those envs, `datasets` (ENV-LEVEL) to those datasets, both when both are given
+    (the others stay pending in study.json): a level whose data are the same on every
+    machine (medium-replay, cut from a shipped buffer) can then go on where the env's other
+    levels would be refused (dtbench.study.consistency)."""
     from dtbench.envs import get_env
 
     chosen = study.cells
+    if datasets:
+        keys = list(dict.fromkeys(c.dataset for c in study.cells))
+        missing = sorted(set(datasets) - set(keys))
+        if missing:
+            raise UserError(
+                f"--dataset {', '.join(missing)}: not in study {study.name} "
+                f"(its datasets: {', '.join(keys)})"
+            )
+        chosen = [c for c in chosen if c.dataset in datasets]
     if envs:
         names = {get_env(e).name for e in envs}
         missing = names - {c.env for c in study.cells}
@@ -109,7 +123,9 @@ def select_cells(study: Study, envs: list[str] | None) -> list[Cell]:
                 f"--env {', '.join(sorted(missing))}: not in study {study.name} "
                 f"(its envs: {', '.join(dict.fromkeys(c.env for c in study.cells))})"
             )
-        chosen = [c for c in study.cells if c.env in names]
+        chosen = [c for c in chosen if c.env in names]
+    if not chosen:
+        raise UserError("no cell of the study is of both --env and --dataset")
     seeds = list(dict.fromkeys(c.seed for c in study.cells))
     return sorted(chosen, key=lambda c: seeds.index(c.seed))
 
@@ -124,14 +140,16 @@ def run_study(
     workers: int | None = None,
     deadline: float | None = None,
     report: bool = False,
+    datasets: list[str] | None = None,
 ) -> dict[str, dict]:
-    """The study's cells (those of `envs` only, when given); returns every cell's state.
+    """The study's cells (those of `envs` and `datasets` only, when given: `select_cells`);
+    returns every cell's state.
     With `deadline` (a time.time()), no cell starts that would not finish by then, going by
     `time_limit_fits`; those stay pending (local executor only). With `report`, the study's
     report is written to out/report at the end, still under the lock, so that no other study
     process writes cells while the report reads them."""
     out = Path(out)
-    chosen = select_cells(study, envs)
+    chosen = select_cells(study, envs, datasets)
     if workers is not None and workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
     if deadline is not None and executor != "local":
