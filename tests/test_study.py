@@ -903,6 +903,98 @@ def test_a_time_limit_goes_by_how_fast_the_running_cells_train_today(tmp_path):
     assert not time_limit_fits(tmp_path, state, now + 40, clock=lambda: now)(bc)
 
 
+def test_a_cell_stops_at_a_checkpoint_only_when_its_pace_would_end_past_its_time():
+    """Right after each checkpoint, the steps left at this session's seconds per step so far
+    against `train_by`: one second more than it has stops it; exactly enough does not, nor
+    does any step that is not a checkpoint or the last one."""
+    from types import SimpleNamespace
+
+    from dtbench.study.cells import OutOfTime, stop_when_late
+
+    now = [1000.0]
+    tr = SimpleNamespace(step=20, cfg=SimpleNamespace(steps=120, checkpoint_every=10))
+    late = stop_when_late(tr, train_by=1100.0, clock=lambda: now[0])  # resumed at step 20
+    now[0] = 1010.0
+    late(25)  # not a checkpoint: goes on whatever the clock says
+    late(30)  # 1 s/step since step 20, 90 steps left: ends at 1100, just in time
+    now[0] = 1020.5
+    with pytest.raises(OutOfTime, match="stopped at step 40"):
+        late(40)  # 1.025 s/step: 80 steps end at 1102.5
+    now[0] = 5000.0
+    late(120)  # the last step: training is over, nothing to stop
+    assert stop_when_late(tr, train_by=1e9, clock=lambda: now[0])(40) is None
+
+
+def test_a_cell_stopped_by_the_time_limit_is_pending_and_resumes_exactly(tmp_path):
+    """A cell whose training would end past its `train_by` stops at its first checkpoint,
+    pending (not failed), with the checkpoint to resume from and no sweep; run again it
+    resumes there and ends as the same cell trained at once."""
+    from dataclasses import replace
+
+    from dtbench.study.cells import run_cell
+    from dtbench.study.runner import cell_job, dataset_path, prepare_datasets
+
+    study = load_study(str(tiny(tmp_path)))
+    out = tmp_path / "out"
+    prepare_datasets(study, out)
+    c = study.cells[0]
+    job = cell_job(study, c, dataset_path(out, c.dataset), out / "runs" / c.name)
+    stopped = run_cell(replace(job, train_by=time.time()))  # no time left at all
+    assert stopped["status"] == "pending" and stopped["stopped_at"] == 20, stopped
+    run = Path(job.run)
+    assert (run / "checkpoint.pt").is_file() and not (run / "sweep").exists()
+    assert json.loads((run / "run.json").read_text())["status"] == "running"
+    done = run_cell(replace(job, train_by=time.time() + 3600))  # an hour: no stop
+    assert done["status"] == "done" and done["resumed"] == "resumed at step 20", done
+    once = run_cell(replace(job, run=str(tmp_path / "once")))  # no time limit
+    assert once["status"] == "done" and once["resumed"] == "trained from scratch"
+    loss = [pd.read_csv(Path(r) / "metrics.csv")["loss"].tolist() for r in (run, tmp_path / "once")]
+    assert loss[0] == loss[1] and len(loss[0]) == 2
+    assert sweeps(out)[c.name].equals(pd.read_csv(tmp_path / "once" / "sweep" / "sweep.csv"))
+
+
+def test_a_time_limit_keeps_back_each_cells_sweep_time_and_counts_stopped_cells_pace(
+    tmp_path, monkeypatch
+):
+    """Each job's train_by is the deadline less its configuration's median sweep seconds; a
+    cell this run stopped counts in today's pace as a running one does, and the next run
+    forgets the stop."""
+    import dtbench.study.runner as runner
+    from dtbench.study.state import StateFile, sweep_estimate, todays_pace
+
+    cells = {
+        "hopper-medium__dt__seed0": {"status": "done", "train_s": 400.0, "sweep_s": 30.0},
+        "hopper-medium__dt__seed1": {"status": "done", "train_s": 400.0, "sweep_s": 50.0},
+        "walker2d-medium__dt__seed0": {"status": "done", "train_s": 400.0, "sweep_s": 99.0},
+        "hopper-medium__dt__seed2": {"status": "pending", "stopped_at": 1000},
+        "hopper-medium__bc__seed0": {"status": "pending"},
+    }
+    assert sweep_estimate(cells, "hopper-medium__dt__seed2") == pytest.approx(40.0)
+    assert sweep_estimate(cells, "hopper-medium__bc__seed0") == 0.0
+    run = tmp_path / "runs" / "hopper-medium__dt__seed2"
+    run.mkdir(parents=True)
+    (run / "run.json").write_text(json.dumps({"config": {"steps": 400}}))
+    (run / "metrics.csv").write_text(
+        "step,loss,lr,steps_per_s,elapsed_s\n"
+        + "".join(f"{s},0.5,0.1,0.5,{3.0 * s}\n" for s in range(100, 1001, 100))
+    )
+    assert todays_pace(tmp_path, cells) == pytest.approx(3.0)  # 3 s/step against 1
+    del cells["hopper-medium__dt__seed2"]["stopped_at"]
+    assert todays_pace(tmp_path, cells) == 1.0  # a pending cell that did not train today
+
+    seen = []
+    monkeypatch.setattr(runner, "local_executor", lambda jobs, *a: seen.extend(jobs) or [])
+    study = load_study(str(tiny(tmp_path)))
+    out = tmp_path / "out"
+    run_study(study, out, workers=1, deadline=12345.0)
+    assert {j.train_by for j in seen} == {12345.0}  # no done cell: no sweep time to go by
+    state = json.loads((out / "study.json").read_text())
+    name = study.cells[0].name
+    state["cells"][name].update(status="pending", stopped_at=20)
+    (out / "study.json").write_text(json.dumps(state))
+    assert "stopped_at" not in StateFile(out, study).cells[name]
+
+
 def test_an_env_without_a_configuration_goes_by_how_slow_it_ran_the_others(tmp_path):
     """A configuration not yet done in an env is costed from the other envs' cells times
     how much longer that env took for the configurations done in both: a slower machine

@@ -116,7 +116,8 @@ def study(
         None,
         "--time-limit",
         help="start no cell that would not finish within this time from now, going by the "
-        "done cells of its configuration at today's pace (2h, 90m, 1h30m); the rest stay pending",
+        "done cells of its configuration at today's pace (2h, 90m, 1h30m), and stop at a "
+        "checkpoint one that trains too slowly to; the rest stay pending",
     ),
     report: bool = typer.Option(
         True,
@@ -233,9 +234,11 @@ def study(
     if rep is not None:
         err.print(f"report: {rep / 'report.md'}")
     if held:
+        stopped = sum("stopped_at" in cells[k] for k in held)
         err.print(
-            f"time limit {time_limit}: {len(held)} cells not started (none would finish in "
-            "the time left); run the study again to go on"
+            f"time limit {time_limit}: {len(held) - stopped} cells not started"
+            + (f", {stopped} stopped at a checkpoint" if stopped else "")
+            + " (none would finish in the time left); run the study again to go on"
         )
     for k in failed:
         err.print(f"[red]failed[/] {k}: {cells[k].get('error')}")

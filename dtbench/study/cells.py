@@ -6,6 +6,7 @@ import json
 import shutil
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,9 @@ class Job:
     episodes: int
     max_steps: int | None
     threads: int
+    # with a study's time limit: the time (time.time()) by which training must end for the
+    # cell's sweeps to end within it; training stops at a checkpoint once it cannot
+    train_by: float | None = None
 
 
 def cell_job(study: Study, cell: Cell, dataset: Path, run: Path) -> Job:
@@ -104,8 +108,36 @@ def sweeps_of(job: Job) -> list[tuple[str, int | None]]:
     return [("sweep", None)] + [(f"sweep-step{n}", int(n)) for n in keep]
 
 
+class OutOfTime(Exception):
+    """A cell's training stopped at a checkpoint: at its pace it would end past `train_by`."""
+
+    def __init__(self, step: int, per_step: float) -> None:
+        super().__init__(f"stopped at step {step} by the time limit ({per_step:.2f} s/step)")
+        self.step = step
+
+
+def stop_when_late(tr, train_by: float, clock=time.time) -> Callable[[int], None]:
+    """An on_step for `Trainer.train`: right after each checkpoint (the trainer saves it
+    before it calls on_step), raise OutOfTime when the steps left, at this session's seconds
+    per step so far, would end training past `train_by`. A cell that started by the done
+    cells' estimate but trains slower today (another kind of machine, a busy day) then stops
+    where it can resume, instead of running past the limit and losing what it trained."""
+    t0, s0, steps = clock(), tr.step, tr.cfg.steps
+
+    def on_step(step: int) -> None:
+        if step % tr.cfg.checkpoint_every or step >= steps:
+            return
+        now = clock()
+        per_step = (now - t0) / max(step - s0, 1)
+        if now + per_step * (steps - step) > train_by:
+            raise OutOfTime(step, per_step)
+
+    return on_step
+
+
 def run_cell(job: Job) -> dict[str, Any]:
-    """Train (or resume) and sweep one cell. Never raises: failures come back as data."""
+    """Train (or resume) and sweep one cell. Never raises: failures come back as data; a
+    cell stopped by its job's `train_by` comes back pending, resumable from its checkpoint."""
     import torch
 
     from dtbench.evaluate.sweep import run_sweep
@@ -141,7 +173,8 @@ def run_cell(job: Job) -> dict[str, Any]:
             tr, _ = start_run(Path(job.dataset), cfg, run)
             how = "trained from scratch"
         if tr is not None:
-            tr.finish(tr.train())
+            late = None if job.train_by is None else stop_when_late(tr, job.train_by)
+            tr.finish(tr.train(on_step=late))
         t1 = time.perf_counter()
         for folder, step in sweeps_of(job):
             if tr is None and (run / folder / "sweep.json").is_file():
@@ -158,6 +191,9 @@ def run_cell(job: Job) -> dict[str, Any]:
             "train_s": _train_s(run),
             "sweep_s": round(t2 - t1, 1),
         }
+    except OutOfTime as e:
+        wall = time.perf_counter() - t0
+        return {"status": "pending", "stopped_at": e.step, "resumed": str(e), "wall_s": wall}
     except UserError as e:
         return {"status": "failed", "error": str(e), "wall_s": time.perf_counter() - t0}
     except Exception as e:  # a bug in a cell must not stop the other cells

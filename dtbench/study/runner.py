@@ -16,6 +16,7 @@ from __future__ import annotations
 import shutil
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 from dtbench.errors import UserError
@@ -24,7 +25,7 @@ from dtbench.study.cells import Job, cell_job, finished_cell, needs_dataset
 from dtbench.study.consistency import check_data, check_precision
 from dtbench.study.executors import local_executor, ray_executor
 from dtbench.study.spec import Cell, Study
-from dtbench.study.state import StateFile, cell_estimates, lock_study, todays_pace
+from dtbench.study.state import StateFile, cell_estimates, lock_study, sweep_estimate, todays_pace
 
 
 def dataset_path(out: Path, key: str) -> Path:
@@ -145,7 +146,9 @@ def run_study(
     """The study's cells (those of `envs` and `datasets` only, when given: `select_cells`);
     returns every cell's state.
     With `deadline` (a time.time()), no cell starts that would not finish by then, going by
-    `time_limit_fits`; those stay pending (local executor only). With `report`, the study's
+    `time_limit_fits`, and a started cell whose training turns out too slow to end by then
+    (less its sweeps' expected seconds) stops at a checkpoint (`cells.stop_when_late`);
+    both stay pending (local executor only). With `report`, the study's
     report is written to out/report at the end, still under the lock, so that no other study
     process writes cells while the report reads them."""
     out = Path(out)
@@ -195,6 +198,8 @@ def _run_locked(
     prepare_datasets(
         study, out, needed=needed, state=state, check=lambda ready: check_data(cells, ready)
     )
+    if deadline is not None:  # a cell that turns out too slow stops at a checkpoint
+        jobs = [replace(j, train_by=deadline - sweep_estimate(state.cells, j.cell)) for j in jobs]
     if executor == "local":
         fits = None if deadline is None else time_limit_fits(out, state, deadline)
         local_executor(jobs, study.threads_per_cell, on_event, workers, fits)

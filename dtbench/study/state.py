@@ -27,7 +27,9 @@ class StateFile:
         self.datasets: dict[str, dict] = doc.get("datasets", {})
         self.cells: dict[str, dict] = {}
         for c in study.cells:
-            before = old.get(c.name, {})
+            # a cell an earlier run's time limit stopped ("stopped_at") is pending like any:
+            # its pace was that run's, not this one's (`todays_pace`)
+            before = {k: v for k, v in old.get(c.name, {}).items() if k != "stopped_at"}
             if now is None or c.name in now or before.get("status") in STALE:
                 before = {k: v for k, v in before.items() if k != "status"}
             self.cells[c.name] = {"status": "pending", **before}
@@ -201,9 +203,10 @@ def todays_pace(out: Path, cells: dict[str, dict], window: int = 1000) -> float:
     are costed by: for each cell running now whose configuration has done cells in its env,
     its training seconds per step over its last `window` steps (the rows of its metrics.csv)
     over those cells' median training seconds per step; the median over such cells. A cell
-    counts once its rows span half the window; 1 where none does. The same machine kind can
-    run a quarter slower on a busy day than when its done cells ran, and a time limit that
-    goes by their seconds alone starts cells that overrun it."""
+    this run's time limit stopped (`stopped_at`) counts like a running one: it trained today.
+    A cell counts once its rows span half the window; 1 where none does. The same machine
+    kind can run a quarter slower on a busy day than when its done cells ran, and a time
+    limit that goes by their seconds alone starts cells that overrun it."""
     import statistics
 
     from dtbench.train.rundir import read_metrics
@@ -214,7 +217,8 @@ def todays_pace(out: Path, cells: dict[str, dict], window: int = 1000) -> float:
             train.setdefault(name_parts(name), []).append(c["train_s"])
     paces = []
     for name, c in cells.items():
-        if c.get("status") != "running" or name_parts(name) not in train:
+        today = c.get("status") == "running" or "stopped_at" in c
+        if not today or name_parts(name) not in train:
             continue
         run = out / "runs" / name
         try:
@@ -229,6 +233,19 @@ def todays_pace(out: Path, cells: dict[str, dict], window: int = 1000) -> float:
         now = (last[1] - first[1]) / (last[0] - first[0])
         paces.append(now / (statistics.median(train[name_parts(name)]) / steps))
     return statistics.median(paces) if paces else 1.0
+
+
+def sweep_estimate(cells: dict[str, dict], name: str) -> float:
+    """The median sweep seconds of the done cells of `name`'s configuration in its env (0
+    where none is): what a time limit keeps back from a cell's training for its sweeps."""
+    import statistics
+
+    xs = [
+        c["sweep_s"]
+        for n, c in cells.items()
+        if c.get("status") == "done" and "sweep_s" in c and name_parts(n) == name_parts(name)
+    ]
+    return statistics.median(xs) if xs else 0.0
 
 
 def _elsewhere(cost: dict, env: str, config: str) -> float | None:
