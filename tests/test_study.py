@@ -995,6 +995,27 @@ def test_a_time_limit_keeps_back_each_cells_sweep_time_and_counts_stopped_cells_
     assert "stopped_at" not in StateFile(out, study).cells[name]
 
 
+@pytest.mark.slow
+def test_a_study_says_which_cells_its_time_limit_stopped_and_resumes_them(
+    cli, tmp_path, monkeypatch
+):
+    import dtbench.study.runner as runner
+
+    monkeypatch.setattr(runner, "sweep_estimate", lambda cells, name: 1e6)  # no time to train
+    out, study = tmp_path / "out", tiny(tmp_path)
+    r = cli("study", study, "--out", out, "--workers", 1, "--time-limit", "1h", "--no-report")
+    assert r.code == 0, r.err
+    assert "0 cells not started, 2 stopped at a checkpoint" in r.err and "0/2 cells done" in r.err
+    state = json.loads((out / "study.json").read_text())["cells"]
+    assert {c["status"] for c in state.values()} == {"pending"}
+    assert {c["stopped_at"] for c in state.values()} == {20}
+    r = cli("study", study, "--out", out, "--workers", 1, "--no-report")
+    assert r.code == 0 and "2/2 cells done" in r.err, r.err
+    state = json.loads((out / "study.json").read_text())["cells"]
+    assert {c["resumed"] for c in state.values()} == {"resumed at step 20"}
+    assert not any("stopped_at" in c for c in state.values())
+
+
 def test_an_env_without_a_configuration_goes_by_how_slow_it_ran_the_others(tmp_path):
     """A configuration not yet done in an env is costed from the other envs' cells times
     how much longer that env took for the configurations done in both: a slower machine
