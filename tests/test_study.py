@@ -727,6 +727,18 @@ def test_a_study_refuses_data_collected_again_that_differ_from_its_cells(cli, tm
     assert r.code == 2, r.err
     assert "is not the hopper-random data 1 cells of this study trained on" in r.err
     assert not ddt.exists() and data.read_bytes() == before
+    # collected here and refused: study.json keeps the record of the collection its cells
+    # trained on, not the refused one's time
+    import dtbench.behavior.levels as levels
+
+    record = json.loads((out / "study.json").read_text())["datasets"]
+    collect = levels.build_dataset
+    data.unlink()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(levels, "build_dataset", lambda *a, seed, **kw: collect(*a, seed=1, **kw))
+        r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1)
+    assert r.code == 2 and "is not the hopper-random data" in r.err, r.err
+    assert json.loads((out / "study.json").read_text())["datasets"] == record
     # the study's own data again (a machine of the kind that made its cells): it goes on
     data.unlink()
     r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1)

@@ -42,9 +42,9 @@ def prepare_datasets(
 ) -> dict[str, Path]:
     """Collect each (env, level) dataset once; reuse a valid file made with the same seed
     and size. `needed` limits it to those datasets (ENV-LEVEL: the ones a cell still has to
-    train on); `state` records each collection's wall time; `check` sees each dataset as
-    soon as it is ready ({key: path}), so that data another kind of machine made is refused
-    after one collection, not after all of them."""
+    train on); `state` records each collection's wall time once `check` has passed it;
+    `check` sees each dataset as soon as it is ready ({key: path}), so that data another
+    kind of machine made is refused after one collection, not after all of them."""
     from dtbench.behavior.levels import build_dataset
     from dtbench.data.format import load, save
     from dtbench.envs import get_env
@@ -68,6 +68,7 @@ def prepare_datasets(
                 same = False
             if not same:
                 path.unlink()
+        record = None
         if not path.exists():
             t0 = time.perf_counter()
             t = build_dataset(
@@ -80,18 +81,18 @@ def prepare_datasets(
                 medium=mediums.get(env_name),
             )
             save(t, path)
-            if state is not None:
-                state.dataset(
-                    f"{env_name}-{level}",
-                    transitions=t.num_transitions,
-                    collect_s=round(time.perf_counter() - t0, 1),
-                    collected_at=utc_now(),
-                )
+            record = dict(
+                transitions=t.num_transitions,
+                collect_s=round(time.perf_counter() - t0, 1),
+                collected_at=utc_now(),
+            )
         if level == "medium":
             mediums[env_name] = t
         paths[f"{env_name}-{level}"] = path
         if check is not None:
             check({f"{env_name}-{level}": path})
+        if record is not None and state is not None:  # a refused collection is not the study's
+            state.dataset(f"{env_name}-{level}", **record)
     return paths
 
 
