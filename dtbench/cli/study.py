@@ -116,8 +116,8 @@ def study(
         None,
         "--time-limit",
         help="start no cell that would not finish within this time from now, going by the "
-        "done cells of its configuration at today's pace (2h, 90m, 1h30m), and stop at a "
-        "checkpoint one that trains too slowly to; the rest stay pending",
+        "done cells of its configuration at today's pace (2h, 90m, 1h30m), and stop a started "
+        "cell at a checkpoint once its own pace says it would not; the rest stay pending",
     ),
     report: bool = typer.Option(
         True,
