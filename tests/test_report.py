@@ -192,6 +192,16 @@ def test_report_cli_on_smoke_runs(cli, smoke_runs, tmp_path):
     assert labels == {"dt K=5", "ddt K=5", "rvs"}, labels
     r = cli("report", tmp_path / "sweeps" / "dt", "--out", tmp_path / "rep")
     assert r.code == 2 and "--force" in r.err
+    # a folder of links to sweeps (and a link back to itself) is read like the sweeps
+    linked = tmp_path / "linked"
+    linked.mkdir()
+    for model in ("dt", "ddt", "rvs"):
+        (linked / model).symlink_to(tmp_path / "sweeps" / model, target_is_directory=True)
+    (linked / "loop").symlink_to(linked, target_is_directory=True)
+    r = cli("report", linked, "--out", tmp_path / "rep-linked", "--bootstrap", 20)
+    assert r.code == 0, r.err
+    linked_labels = set(pd.read_csv(tmp_path / "rep-linked" / "tables" / "scores.csv").label)
+    assert linked_labels == labels, linked_labels
 
 
 def test_report_errors(cli, tmp_path, smoke_runs):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,6 +57,21 @@ def _run_of(sweep: Sweep, hint: Path | None) -> tuple[dict | None, pd.DataFrame 
     return None, None
 
 
+def _dirs_holding(root: Path, name: str) -> list[Path]:
+    """Every folder under root (root too) that holds a file `name`, following links to
+    folders (a study's runs gathered by symlink), each real folder once so a cycle ends."""
+    found, seen = [], set()
+    for d, subdirs, files in os.walk(root, followlinks=True):
+        real = os.path.realpath(d)
+        if real in seen:
+            subdirs.clear()
+            continue
+        seen.add(real)
+        if name in files:
+            found.append(Path(d))
+    return sorted(found)
+
+
 def collect_inputs(paths: list[Path]) -> Inputs:
     """Each path: a run directory (its `sweep/` is used), a sweep directory, or a folder
     searched for sweeps (a study). Runs without a sweep are listed as skipped."""
@@ -86,8 +102,8 @@ def collect_inputs(paths: list[Path]) -> Inputs:
             else:
                 found.skipped.append((str(p), f"no sweep: run `dtbench sweep-rtg {p}` first"))
         elif p.is_dir():
-            sweeps = sorted(q.parent for q in p.rglob("sweep.json"))
-            runs = sorted(q.parent for q in p.rglob("run.json"))
+            sweeps = _dirs_holding(p, "sweep.json")
+            runs = _dirs_holding(p, "run.json")
             for run in runs:
                 if not any(s.is_relative_to(run) for s in sweeps):
                     found.skipped.append((str(run), "no sweep"))
