@@ -488,6 +488,14 @@ def test_best_checkpoint_is_reported_apart_and_its_held_out_gain_can_be_zero(tmp
     out = write_report(build([tmp_path / "real"], n_boot=20), tmp_path / "rep")
     assert "## Best checkpoint" in (out / "report.md").read_text()
     assert (out / "tables" / "checkpoints.csv").is_file()
+    # the runs given one by one, as run directories, bring their kept checkpoints too
+    runs = sorted((tmp_path / "real").iterdir())
+    for run in runs:
+        (run / "run.json").write_text(json.dumps({"parameters": 1000}))
+    by_run, by_folder = build(runs, n_boot=20), build([tmp_path / "real"], n_boot=20)
+    assert set(by_run.scores["label"]) == set(by_folder.scores["label"])
+    assert len(by_run.checkpoints) == 1
+    assert by_run.checkpoints.iloc[0]["checkpoints"] == "20, 40, 60, 80, 100"
 
 
 def test_no_kept_checkpoints_leaves_the_best_checkpoint_table_empty(tmp_path):

@@ -73,8 +73,9 @@ def _dirs_holding(root: Path, name: str) -> list[Path]:
 
 
 def collect_inputs(paths: list[Path]) -> Inputs:
-    """Each path: a run directory (its `sweep/` is used), a sweep directory, or a folder
-    searched for sweeps (a study). Runs without a sweep are listed as skipped."""
+    """Each path: a run directory (its `sweep/` and its kept checkpoints' sweeps), a sweep
+    directory, or a folder searched for sweeps (a study). Runs without a sweep are listed
+    as skipped."""
     if not paths:
         raise UserError("give at least one run, sweep or study directory")
     found = Inputs()
@@ -97,10 +98,13 @@ def collect_inputs(paths: list[Path]) -> Inputs:
         if (p / "sweep.json").is_file() or p.name == "sweep.json":
             add(p, None, str(p))
         elif (p / "run.json").is_file():
-            if (p / "sweep" / "sweep.json").is_file():
-                add(p / "sweep", p, str(p))
-            else:
+            # its final weights' sweep and its kept checkpoints' (`sweep-step3000`, …), as
+            # when a folder holding the run is given
+            sweeps = _dirs_holding(p, "sweep.json")
+            if not sweeps:
                 found.skipped.append((str(p), f"no sweep: run `dtbench sweep-rtg {p}` first"))
+            for s in sweeps:
+                add(s, p, str(s))
         elif p.is_dir():
             sweeps = _dirs_holding(p, "sweep.json")
             runs = _dirs_holding(p, "run.json")
