@@ -202,12 +202,21 @@ def test_report_cli_on_smoke_runs(cli, smoke_runs, tmp_path):
     assert r.code == 0, r.err
     linked_labels = set(pd.read_csv(tmp_path / "rep-linked" / "tables" / "scores.csv").label)
     assert linked_labels == labels, linked_labels
+    # a quoted glob pattern is expanded by the report, and recorded as given
+    r = cli(
+        "report", str(tmp_path / "sweeps" / "*"), "--out", tmp_path / "rep-glob", "--bootstrap", 20
+    )
+    assert r.code == 0, r.err
+    glob_labels = set(pd.read_csv(tmp_path / "rep-glob" / "tables" / "scores.csv").label)
+    assert glob_labels == labels, glob_labels
+    assert "sweeps/*" in (tmp_path / "rep-glob" / "report.md").read_text()
 
 
 def test_report_errors(cli, tmp_path, smoke_runs):
     (tmp_path / "empty").mkdir()
     for args, message in [
         (["report", tmp_path / "missing"], "does not exist"),
+        (["report", tmp_path / "missing-*", "--out", tmp_path / "r0"], "matches nothing"),
         (["report", tmp_path / "empty", "--out", tmp_path / "r1"], "holds no runs or sweeps"),
         (["report", smoke_runs["bc"], "--out", tmp_path / "r2"], "no sweeps to report"),
     ]:

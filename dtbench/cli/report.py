@@ -13,7 +13,9 @@ from dtbench.errors import UserError
 @app.command()
 def report(
     inputs: list[Path] = typer.Argument(
-        ..., help="run directories, sweep directories, or folders holding them (a study)"
+        ...,
+        help="run directories, sweep directories, or folders holding them (a study); a "
+        "quoted glob pattern ('runs/walker2d-*') is expanded here",
     ),
     out_dir: Path = typer.Option(Path("report"), "--out", "-o", help="report directory"),
     bootstrap: int = typer.Option(300, help="bootstrap resamples for each boundary's CI"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 from dataclasses import dataclass, field
@@ -72,10 +73,26 @@ def _dirs_holding(root: Path, name: str) -> list[Path]:
     return sorted(found)
 
 
+def _expand(paths: list[Path]) -> list[Path]:
+    """Each path as given, or, if it does not exist and holds a glob pattern (`*`, `?`,
+    `[`), the paths it matches, sorted: a quoted pattern keeps the report's command short
+    (`dtbench report 'grid/runs/walker2d-*'`)."""
+    out = []
+    for p in map(Path, paths):
+        if p.exists() or not any(c in str(p) for c in "*?["):
+            out.append(p)
+            continue
+        matches = sorted(glob.glob(str(p)))
+        if not matches:
+            raise UserError(f"{p} matches nothing")
+        out += map(Path, matches)
+    return out
+
+
 def collect_inputs(paths: list[Path]) -> Inputs:
-    """Each path: a run directory (its `sweep/` and its kept checkpoints' sweeps), a sweep
-    directory, or a folder searched for sweeps (a study). Runs without a sweep are listed
-    as skipped."""
+    """Each path (or glob pattern): a run directory (its `sweep/` and its kept checkpoints'
+    sweeps), a sweep directory, or a folder searched for sweeps (a study). Runs without a
+    sweep are listed as skipped."""
     if not paths:
         raise UserError("give at least one run, sweep or study directory")
     found = Inputs()
@@ -92,7 +109,7 @@ def collect_inputs(paths: list[Path]) -> Inputs:
         meta, metrics = _run_of(s, run_hint)
         found.items.append(Item(s, meta, metrics, source))
 
-    for p in map(Path, paths):
+    for p in _expand(paths):
         if not p.exists():
             raise UserError(f"{p} does not exist")
         if (p / "sweep.json").is_file() or p.name == "sweep.json":
