@@ -8,6 +8,7 @@ from contextlib import nullcontext
 from pathlib import Path
 
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from dtbench.errors import UserError
 
@@ -81,3 +82,82 @@ def precision_name(bf16: bool) -> str:
 
 def autocast(device: torch.device, enabled: bool):
     return torch.autocast(device.type, dtype=torch.bfloat16) if enabled else nullcontext()
+
+
+# False: bf16 on torch's own kernels everywhere (`dtbench bench train --native-bf16`, which
+# measures what the emulation saves)
+EMULATE_BF16 = True
+
+
+def emulates_bf16(device: torch.device, bf16: bool) -> bool:
+    """Whether bf16 runs here on `bf16_kernels`' emulated matmuls: bf16 on a CPU without bf16
+    in hardware (AVX2, AVX-512 without BF16)."""
+    return EMULATE_BF16 and bf16 and device.type == "cpu" and not cpu_has_fast_bf16()
+
+
+def kernels_name(device: torch.device, bf16: bool) -> str | None:
+    """run.json's and sweep.json's `bf16_kernels`: "emulated" or "native" (None in fp32)."""
+    return None if not bf16 else ("emulated" if emulates_bf16(device, bf16) else "native")
+
+
+def bf16_kernels(device: torch.device, bf16: bool):
+    """The context a bf16 forward and backward run in. On a CPU without bf16 in hardware,
+    torch's own bf16 matmuls are a slow fallback (a paper-size DT step 14× fp32, RvS 32×,
+    measured on an AVX2 EPYC: docs/benchmarks.md, "bf16 without bf16 hardware"); there this
+    computes each bf16 matmul, and attention, as its fp32 kernel on the same bf16 operands,
+    rounded back to bf16. That is the arithmetic of AMX and AVX-512 BF16 (bf16 operands,
+    whose products are exact in fp32, summed in fp32, a bf16 result), at 1.1–1.25× fp32's
+    time; what differs is the order of the fp32 sums, as between any two kernels, and inside
+    attention its intermediates (the softmax), kept in fp32. Everywhere else (fp32, CUDA,
+    bf16 hardware) it does nothing."""
+    return _EmulatedBF16() if emulates_bf16(device, bf16) else nullcontext()
+
+
+class _EmulatedBF16(TorchDispatchMode):
+    """A dispatch mode (below autocast and autograd, so the backward's matmuls too) that
+    runs the aten matmul and CPU attention ops given bf16 tensors in fp32 and rounds their
+    results to bf16. Every other op runs as it is."""
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        if func in _OUT_BF16 and any(_is_bf16(a) for a in args):
+            out = func(*[_up(a) for a in args], **{k: _up(v) for k, v in kwargs.items()})
+            if isinstance(out, torch.Tensor):
+                return out.to(torch.bfloat16)
+            keep = _OUT_BF16[func]  # which outputs were bf16 (the attention's logsumexp is fp32)
+            return tuple(o.to(torch.bfloat16) if i in keep else o for i, o in enumerate(out))
+        return func(*args, **kwargs)
+
+
+def _is_bf16(a) -> bool:
+    return isinstance(a, torch.Tensor) and a.dtype == torch.bfloat16
+
+
+def _up(a):
+    return a.float() if _is_bf16(a) else a
+
+
+_aten = torch.ops.aten
+# op -> the indices of its outputs that are bf16 when its inputs are (all, for one tensor)
+_OUT_BF16 = {
+    **{
+        op: (0,)
+        for op in (
+            # under inference_mode (evaluation) composite ops reach the mode whole, not
+            # decomposed into the kernels below
+            _aten.linear.default,
+            _aten.matmul.default,
+            _aten.mm.default,
+            _aten.addmm.default,
+            _aten.bmm.default,
+            _aten.baddbmm.default,
+            _aten.addbmm.default,
+            _aten.mv.default,
+            _aten.addmv.default,
+            _aten.dot.default,
+        )
+    },
+    _aten.scaled_dot_product_attention.default: (0,),  # whole, as aten.linear
+    _aten._scaled_dot_product_flash_attention_for_cpu.default: (0,),  # (out, logsumexp)
+    _aten._scaled_dot_product_flash_attention_for_cpu_backward.default: (0, 1, 2),
+}

@@ -80,6 +80,29 @@ def test_moves_one_env_and_leaves_the_others(tmp_path, capsys):
     assert "git add -A --" in capsys.readouterr().out
 
 
+def test_keep_leaves_one_level_in_the_grid(tmp_path, capsys):
+    """--keep LEVEL: that level's cells, runs and dataset record stay where they are (a level
+    whose data and precision the new kind of machine shares); the env's other levels move.
+    A level with no cell is refused, nothing changed."""
+    out, dest = grid(tmp_path), tmp_path / "walker2d-avx2"
+    before = (out / "study.json").read_text()
+    assert move_env.main([str(out), "walker2d", str(dest), "--keep", "medium-replay"]) == 2
+    assert "--keep medium-replay: no walker2d cell" in capsys.readouterr().err
+    assert (out / "study.json").read_text() == before and not dest.exists()
+    assert move_env.main([str(out), "walker2d", str(dest), "--keep", "medium"]) == 0
+    doc = json.loads((out / "study.json").read_text())
+    assert doc["cells"]["walker2d-medium__dt__seed0"] == DONE
+    assert doc["cells"]["walker2d-medium-expert__dt__seed0"] == {"status": "pending"}
+    assert sorted(doc["datasets"]) == ["hopper-medium", "walker2d-medium"]
+    assert (out / "runs" / "walker2d-medium__dt__seed1" / "run.json").is_file()
+    assert sorted(p.name for p in (dest / "runs").iterdir()) == [
+        "walker2d-medium-expert__dt__seed0"
+    ]
+    kept = json.loads((dest / "study.json").read_text())
+    assert sorted(kept["cells"]) == ["walker2d-medium-expert__dt__seed0"]
+    assert sorted(kept["datasets"]) == ["walker2d-medium-expert"]
+
+
 def test_refusals_change_nothing(tmp_path, capsys):
     out, dest = grid(tmp_path), tmp_path / "walker2d-avx2"
     before = (out / "study.json").read_text()

@@ -542,6 +542,13 @@ def test_protocol_names_the_precision_of_each_env_and_cells_that_mix_two(tmp_pat
     assert "hopper:" not in line
     assert "more than one precision, pooled: hopper-medium dt K=20" in line
     assert "walker2d-medium" not in line
+    assert "emulated" not in line
+    # bf16 sweeps on emulated matmuls (a CPU without bf16 hardware) are counted and placed
+    emu = [curve("Hopper-v5", "bf16 weights", "bf16 weights", level="medium-replay")]
+    emu[0].items[1].p["bf16_kernels"] = "emulated"
+    line = _precision_line(emu, ["bf16 weights"])
+    want = "; 1 of the bf16 sweeps on emulated bf16 matmuls (a CPU without bf16 hardware: "
+    assert want + "hopper-medium-replay)" in line and "pooled" not in line
 
 
 def test_context_figure_draws_only_the_datasets_whose_cells_vary_k(tmp_path):

@@ -672,6 +672,37 @@ def test_a_study_refuses_a_cell_at_another_precision_than_its_done_cells(cli, tm
     assert json.loads((ddt / "run.json").read_text())["precision"] == here
 
 
+def test_bf16_on_lets_an_env_made_in_bf16_go_on_where_auto_means_fp32(cli, tmp_path, monkeypatch):
+    """On a CPU without bf16 hardware "auto" trains in fp32, so an env made in bf16 is
+    refused there; `--bf16 on` trains and sweeps its cells in bf16 on emulated matmuls,
+    recorded as such, the cells' config kept. --bf16 off is refused where the cells are bf16,
+    and a bad value is a one-line error."""
+    from dtbench import device
+
+    monkeypatch.setattr(device, "cpu_has_fast_bf16", lambda: False)  # auto: fp32 here
+    out = tmp_path / "out"
+    assert cli("study", tiny(tmp_path), "--out", out, "--workers", 1).code == 0
+    dt, ddt = out / "runs" / "hopper-random__dt__seed0", out / "runs" / "hopper-random__ddt__seed0"
+    meta = json.loads((dt / "run.json").read_text())
+    assert meta["precision"] == "fp32" and "bf16_kernels" not in meta
+    (dt / "run.json").write_text(json.dumps({**meta, "precision": "bf16 autocast"}))
+    shutil.rmtree(ddt)  # a cell left to train, in an env made in bf16
+    for args in ([], ["--bf16", "off"]):
+        r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1, *args)
+        assert r.code == 2 and "trained in bf16 autocast" in r.err and not ddt.exists()
+    r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1, "--bf16", "maybe")
+    assert r.code == 2 and "--bf16 must be on or off" in r.err and not ddt.exists()
+    r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1, "--bf16", "on")
+    assert r.code == 0, r.err
+    made = json.loads((ddt / "run.json").read_text())
+    assert made["precision"] == "bf16 autocast" and made["config"]["bf16"] == "auto"
+    assert made["bf16_kernels"] == "emulated" and made["bf16_override"] == "on"
+    protocol = json.loads((ddt / "sweep" / "sweep.json").read_text())["protocol"]
+    assert protocol["precision"] == "bf16 weights" and protocol["bf16_kernels"] == "emulated"
+    r = cli("study", tiny(tmp_path), "--out", out, "--status")
+    assert "trained in bf16 autocast (1), bf16 autocast (emulated bf16 matmuls) (1)" in r.out
+
+
 def test_precision_is_one_per_env_not_one_per_study(tmp_path):
     """Two envs of one study may come from two kinds of machine, one kind each: a walker2d
     cell in another precision than the done hopper cells goes on; a hopper cell does not,

@@ -437,3 +437,33 @@ def test_a_run_records_its_precision_and_machine_and_a_resume_that_changes_it(
     r = cli("train", "--resume", tmp_path / "b")
     assert r.code == 0 and "goes on in" not in r.err
     assert "precision_changes" not in read_run(tmp_path / "b")
+
+
+def test_a_bf16_run_records_its_kernels_and_a_resume_onto_emulated_ones(
+    tmp_path, hopper_random, monkeypatch
+):
+    """A bf16 run records whether its matmuls ran on bf16 hardware ("native") or emulated
+    (dtbench.device.bf16_kernels); one begun on native kernels and resumed where they are
+    emulated records the change at the step it happened, as a precision change does."""
+    from dtbench import device
+
+    monkeypatch.setattr(device, "cpu_has_fast_bf16", lambda: True)
+    run = tmp_path / "run"
+    tr, _ = start_run(hopper_random, tiny_config(bf16="on"), run)
+    assert read_run(run)["bf16_kernels"] == "native" and "bf16_override" not in read_run(run)
+    with pytest.raises(KeyboardInterrupt):
+        tr.train(on_step=crash_at(13))
+    monkeypatch.setattr(device, "cpu_has_fast_bf16", lambda: False)
+    tr, _ = resume_run(run)
+    tr.finish(tr.train())
+    meta = read_run(run)
+    assert meta["precision"] == "bf16 autocast" and meta["bf16_kernels"] == "native"
+    changes = [(c["at_step"], c["precision"], c["bf16_kernels"]) for c in meta["precision_changes"]]
+    assert changes == [(10, "bf16 autocast", "emulated")]
+    # an fp32 run records no kernels, and `bf16` overrides the config's setting
+    fp32 = start_run(hopper_random, tiny_config(bf16="off"), tmp_path / "b")[0]
+    assert not fp32.bf16 and "bf16_kernels" not in read_run(tmp_path / "b")
+    on = start_run(hopper_random, tiny_config(bf16="off"), tmp_path / "c", bf16="on")[0]
+    meta = read_run(tmp_path / "c")
+    assert on.bf16 and meta["bf16_override"] == "on" and meta["config"]["bf16"] == "off"
+    assert meta["bf16_kernels"] == "emulated"

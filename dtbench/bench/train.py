@@ -88,9 +88,23 @@ def bench_train(
     bf16: str = "auto",
     repeats: int = 3,
     overrides: dict | None = None,
+    native_bf16: bool = False,
 ) -> dict:
     """Train each model `warmup + steps` steps, `repeats` times with the models interleaved
-    (so a slow spell of a shared machine hits all of them); report medians of the timed steps."""
+    (so a slow spell of a shared machine hits all of them); report medians of the timed steps.
+    `native_bf16`: torch's own bf16 kernels where dtbench would emulate them."""
+    from dtbench import device
+
+    emulate, device.EMULATE_BF16 = device.EMULATE_BF16, not native_bf16
+    try:
+        return _bench_train(models, steps, warmup, bf16, repeats, overrides)
+    finally:
+        device.EMULATE_BF16 = emulate
+
+
+def _bench_train(models, steps, warmup, bf16, repeats, overrides) -> dict:
+    from dtbench.device import kernels_name
+
     data = hopper_shaped()
     times: dict[str, list[float]] = {m: [] for m in models}
     last: dict[str, TrainingRun] = {}
@@ -112,10 +126,13 @@ def bench_train(
             "matmul_flops_per_s": step_flops(tr.cfg, tr.cfg.batch_size) * sps,
             "parameters": count_parameters(tr.model),
             "bf16": tr.bf16,
+            "bf16_kernels": kernels_name(tr.device, tr.bf16),
             "seq_len": tr.cfg.model.seq_len,
             "device": str(tr.device),
         }
-    dtype = torch.bfloat16 if any(v["bf16"] for v in out.values()) else torch.float32
+    # emulated bf16 matmuls run on fp32 kernels: their peak is fp32's
+    native = [v["bf16"] and v["bf16_kernels"] != "emulated" for v in out.values()]
+    dtype = torch.bfloat16 if any(native) else torch.float32
     peak = matmul_peak(dtype)
     for v in out.values():
         v["fraction_of_matmul_peak"] = v["matmul_flops_per_s"] / peak

@@ -28,7 +28,16 @@ def bench_train_cmd(
     steps: int = typer.Option(60, help="timed steps per model (after 10 warm-up steps)"),
     repeats: int = typer.Option(3, help="runs per model, interleaved; the median is reported"),
     models: str = typer.Option("dt,ddt", help="comma-separated models"),
-    no_bf16: bool = typer.Option(False, "--no-bf16", help="fp32 instead of bf16 autocast"),
+    no_bf16: bool = typer.Option(False, "--no-bf16", help="fp32 (the same as --bf16 off)"),
+    bf16: str = typer.Option(
+        "auto",
+        "--bf16",
+        help="auto (bf16 autocast with bf16 hardware or CUDA), on (bf16 autocast; emulated "
+        "matmuls on a CPU without bf16 hardware) or off",
+    ),
+    native_bf16: bool = typer.Option(
+        False, "--native-bf16", help="with bf16 on: torch's own bf16 kernels, never emulated"
+    ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object keyed by model"),
 ) -> None:
     """Training steps/s and tokens/s of the paper config (batch 64, K=20, 3×128)."""
@@ -37,7 +46,15 @@ def bench_train_cmd(
     names = _model_list(models)
     if steps < 1 or repeats < 1:
         raise UserError("--steps and --repeats must be >= 1")
-    res = bench_train(tuple(names), steps=steps, bf16="off" if no_bf16 else "auto", repeats=repeats)
+    if bf16 not in ("auto", "on", "off"):
+        raise UserError(f"--bf16 must be auto, on or off, got {bf16!r}")
+    res = bench_train(
+        tuple(names),
+        steps=steps,
+        bf16="off" if no_bf16 else bf16,
+        repeats=repeats,
+        native_bf16=native_bf16,
+    )
     if as_json:
         print(json.dumps(res, indent=2))
         return
@@ -53,7 +70,7 @@ def bench_train_cmd(
             f"{r['matmul_flops_per_s'] / 1e9:.0f}",
             f"{100 * r['fraction_of_matmul_peak']:.1f}%",
             f"{r['parameters']:,}",
-            str(r["bf16"]),
+            str(r["bf16"]) + (" (emulated)" if r["bf16_kernels"] == "emulated" else ""),
         ]
         for name, r in ((n, res[n]) for n in names)
     ]

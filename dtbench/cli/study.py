@@ -119,6 +119,13 @@ def study(
         "done cells of its configuration at today's pace (2h, 90m, 1h30m), and stop a started "
         "cell at a checkpoint once its own pace says it would not; the rest stay pending",
     ),
+    bf16: str = typer.Option(
+        None,
+        "--bf16",
+        help="on or off: train and sweep this session's cells so, in place of their config's "
+        "auto (an env made in bf16 going on where auto means fp32; the study still refuses a "
+        "second precision in one env)",
+    ),
     report: bool = typer.Option(
         True,
         "--report/--no-report",
@@ -210,6 +217,7 @@ def study(
                 workers=workers,
                 deadline=deadline,
                 report=report,
+                bf16=bf16,
             )
     else:  # a log file: one line per cell that finishes or fails, as it happens
         cells = run_study(
@@ -223,6 +231,7 @@ def study(
             workers=workers,
             deadline=deadline,
             report=report,
+            bf16=bf16,
         )
     # written under the study's lock by run_study; none when no cell has finished
     rep = target / "report" if report and (target / "report" / "report.md").is_file() else None

@@ -128,9 +128,12 @@ def train(
         err.print(f"resuming {resume} at step {tr.step}/{tr.cfg.steps}")
         change = (tr.meta.get("precision_changes") or [{}])[-1]
         if change.get("at_step") == tr.step:
+            was, now = precisions(tr.meta)[-2], change["precision"]
+            if change.get("bf16_kernels") == "emulated" and was == now:
+                now += " on emulated bf16 matmuls (no bf16 hardware here)"
             err.print(
-                f"warning: {resume} trained in {precisions(tr.meta)[-2]} and goes on in "
-                f"{change['precision']} on this machine (recorded in run.json)"
+                f"warning: {resume} trained in {was} and goes on in {now} on this machine "
+                "(recorded in run.json)"
             )
     else:
         tr = _start(dataset, config, flags, overrides or [], threads, out_dir, force, start_run)

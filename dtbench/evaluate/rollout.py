@@ -14,12 +14,14 @@ steps only the live ones.
 from __future__ import annotations
 
 import copy
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from dtbench.device import bf16_kernels
 from dtbench.envs import EnvInfo, get_env, make_env
 from dtbench.errors import UserError
 from dtbench.evaluate.policy import TrainedPolicy
@@ -58,7 +60,8 @@ class _Forward:
 
     With bf16 the model runs on a bf16 copy of the weights rather than under autocast: at
     evaluation there is no fp32 master to keep, and skipping the casts makes a forward about
-    1.5× faster on this CPU.
+    1.5× faster on this CPU. On a CPU without bf16 in hardware its matmuls are emulated
+    (dtbench.device.bf16_kernels).
     """
 
     def __init__(self, policy: TrainedPolicy, device: torch.device, bf16: bool) -> None:
@@ -66,6 +69,7 @@ class _Forward:
         self.dtype = torch.bfloat16 if bf16 else torch.float32
         self.model = (copy.deepcopy(model) if bf16 else model).to(device, self.dtype)
         self.device = device
+        self.kernels = functools.partial(bf16_kernels, device, bf16)
         # a model that picks its own history length at each step (EDT): `elastic_last`
         self.elastic = callable(getattr(model, "elastic_last", None))
         self.lengths: np.ndarray | None = None
@@ -79,11 +83,12 @@ class _Forward:
             torch.as_tensor(rtg, device=d, dtype=dt),
             torch.as_tensor(timesteps, device=d),
         )
-        if self.elastic:
-            out, lengths = self.model.elastic_last(*args)
-            self.lengths = lengths.cpu().numpy()
-        else:
-            out = self.model.predict_last(*args)
+        with self.kernels():
+            if self.elastic:
+                out, lengths = self.model.elastic_last(*args)
+                self.lengths = lengths.cpu().numpy()
+            else:
+                out = self.model.predict_last(*args)
         return out.float().cpu().numpy()
 
 

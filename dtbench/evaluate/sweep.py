@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from dtbench.device import pick_device, use_bf16
+from dtbench.device import kernels_name, pick_device, use_bf16
 from dtbench.errors import UserError
 from dtbench.evaluate.policy import TrainedPolicy, load_policy
 from dtbench.evaluate.rollout import check_env, run_slots
@@ -109,6 +109,7 @@ def run_sweep(
         "ref_source": "D4RL d4rl/infos.py (gym v2 envs)",
         "max_episode_steps": max_steps or env.max_episode_steps,
         "precision": "bf16 weights" if half else "fp32",
+        **({"bf16_kernels": kernels_name(dev, half)} if half else {}),
         "device": str(dev),
         "engine": "batched (one forward per env step for all live slots)",
         "history": (

@@ -70,14 +70,22 @@ def _fmt(v, nd=1) -> str:
 
 
 def _precision_line(curves: list[Curve], prec: list[str]) -> str:
-    """The precisions the sweeps ran in: by env when envs differ, and every cell whose seeds
-    ran in more than one (its seeds pool as one configuration's all the same)."""
+    """The precisions the sweeps ran in: by env when envs differ, how many bf16 sweeps ran on
+    emulated bf16 matmuls and on which datasets, and every cell whose seeds ran in more than
+    one precision (its seeds pool as one configuration's all the same)."""
     by_env: dict[str, set] = {}
     for c in curves:
         by_env.setdefault(c.env.name, set()).update(it.p["precision"] for it in c.items)
     line = f"Precision at evaluation: {', '.join(prec)}"
     if len(prec) > 1 and all(len(v) == 1 for v in by_env.values()):
         line += " (" + "; ".join(f"{e}: {next(iter(v))}" for e, v in sorted(by_env.items())) + ")"
+    emulated = [c for c in curves for it in c.items if it.p.get("bf16_kernels") == "emulated"]
+    if emulated:  # bf16 on a CPU without bf16 hardware (dtbench.device.bf16_kernels)
+        where = sorted({c.dataset for c in emulated})
+        line += (
+            f"; {len(emulated)} of the bf16 sweeps on emulated bf16 matmuls (a CPU without "
+            f"bf16 hardware: {', '.join(where[:5])}" + (" and more" if len(where) > 5 else "") + ")"
+        )
     mixed = [c for c in curves if len({it.p["precision"] for it in c.items}) > 1]
     if mixed:
         names = [f"{c.dataset} {c.label or c.model}" for c in mixed]

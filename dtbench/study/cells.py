@@ -31,9 +31,16 @@ class Job:
     # with a study's time limit: the time (time.time()) by which training must end for the
     # cell's sweeps to end within it; training stops at a checkpoint once it cannot
     train_by: float | None = None
+    # with a study's --bf16: the precision setting this session trains and sweeps in, in
+    # place of the config's (which stays the cell's: run.json records the override)
+    bf16: str | None = None
+
+    @property
+    def bf16_setting(self) -> str:
+        return self.bf16 or self.config["bf16"]
 
 
-def cell_job(study: Study, cell: Cell, dataset: Path, run: Path) -> Job:
+def cell_job(study: Study, cell: Cell, dataset: Path, run: Path, bf16: str | None = None) -> Job:
     """The job of one cell: its resolved config, its dataset and run directory."""
     cfg = cell_config(study, cell)
     return Job(
@@ -46,6 +53,7 @@ def cell_job(study: Study, cell: Cell, dataset: Path, run: Path) -> Job:
         episodes=study.episodes,
         max_steps=study.max_steps,
         threads=study.threads_per_cell,
+        bf16=bf16,
     )
 
 
@@ -163,14 +171,14 @@ def run_cell(job: Job) -> dict[str, Any]:
             if finished and (run / WEIGHTS).is_file():
                 how = "trained before"  # only a sweep is missing
             elif not finished and (run / CHECKPOINT).is_file():
-                opened = resume_run(run, Path(job.dataset))
+                opened = resume_run(run, Path(job.dataset), bf16=job.bf16)
                 tr = opened[0] if opened else None
                 how = f"resumed at step {tr.step}" if tr else "trained before"
         if how is None:  # nothing to continue from: no run yet, a run killed before its first
             # checkpoint, or a fresh clone of a published study (no weights, no checkpoint)
             if run.exists():
                 shutil.rmtree(run)
-            tr, _ = start_run(Path(job.dataset), cfg, run)
+            tr, _ = start_run(Path(job.dataset), cfg, run, bf16=job.bf16)
             how = "trained from scratch"
         if tr is not None:
             late = None if job.train_by is None else stop_when_late(tr, job.train_by)
@@ -180,7 +188,12 @@ def run_cell(job: Job) -> dict[str, Any]:
             if tr is None and (run / folder / "sweep.json").is_file():
                 continue  # trained before and swept before
             s = run_sweep(  # at the precision the cell trains in (a study keeps one)
-                run, job.targets, job.episodes, bf16=cfg.bf16, max_steps=job.max_steps, step=step
+                run,
+                job.targets,
+                job.episodes,
+                bf16=job.bf16_setting,
+                max_steps=job.max_steps,
+                step=step,
             )
             write_sweep(s, run / folder, force=True)
         t2 = time.perf_counter()

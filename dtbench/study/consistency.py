@@ -63,7 +63,7 @@ def run_precisions(run: str | Path, meta: dict) -> list[str]:
 def precision_here(job: Job) -> str:
     from dtbench.device import pick_device, precision_name, use_bf16
 
-    return precision_name(use_bf16(job.config["bf16"], pick_device(job.config["device"])))
+    return precision_name(use_bf16(job.bf16_setting, pick_device(job.config["device"])))
 
 
 def check_precision(cells: list[Job], todo: list[Job]) -> None:
@@ -89,7 +89,7 @@ def check_precision(cells: list[Job], todo: list[Job]) -> None:
         raise UserError(
             f"{len(set(names))} {job.env} cells of this study trained in {prec} (e.g. "
             f"{names[0]}); on this machine ({machine()['cpu']}) {job.cell} would train in "
-            f'{here} (bf16 = "{job.config["bf16"]}"): finish {job.env} on the kind of '
+            f'{here} (bf16 = "{job.bf16_setting}"): finish {job.env} on the kind of '
             "machine that made its cells"
             + (f" (here: --env {' --env '.join(fine)})" if fine else "")
             + ", or start a new study directory"
@@ -135,7 +135,8 @@ def cpu_label(meta: dict, missing: str = "not recorded") -> str:
 def made_on(out: Path, cells: dict[str, dict]) -> dict[str, dict[str, Any]]:
     """Per env, what its cells with a run trained in and on which CPUs: {env: {"precision":
     {name: cells}, "cpu": {model: cells}}} (a run made before run.json recorded its machine
-    counts under "not recorded")."""
+    counts under "not recorded"; a bf16 run with any of its steps on emulated matmuls,
+    dtbench.device.bf16_kernels, under "bf16 autocast (emulated bf16 matmuls)")."""
     got: dict[str, dict[str, Any]] = {}
     for name in cells:
         run = out / "runs" / name
@@ -144,7 +145,12 @@ def made_on(out: Path, cells: dict[str, dict]) -> dict[str, dict[str, Any]]:
         except (OSError, ValueError):
             continue
         env = got.setdefault(name_parts(name)[0], {"precision": {}, "cpu": {}})
+        kernels = [meta.get("bf16_kernels")] + [
+            c.get("bf16_kernels") for c in meta.get("precision_changes", [])
+        ]
+        emulated = " (emulated bf16 matmuls)" if "emulated" in kernels else ""
         for prec in dict.fromkeys(run_precisions(run, meta)):
+            prec += emulated if prec == "bf16 autocast" else ""
             env["precision"][prec] = env["precision"].get(prec, 0) + 1
         cpu = cpu_label(meta)
         env["cpu"][cpu] = env["cpu"].get(cpu, 0) + 1

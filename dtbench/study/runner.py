@@ -143,25 +143,31 @@ def run_study(
     deadline: float | None = None,
     report: bool = False,
     datasets: list[str] | None = None,
+    bf16: str | None = None,
 ) -> dict[str, dict]:
     """The study's cells (those of `envs` and `datasets` only, when given: `select_cells`);
     returns every cell's state.
     With `deadline` (a time.time()), no cell starts that would not finish by then, going by
     `time_limit_fits`, and a started cell whose training turns out too slow to end by then
     (less its sweeps' expected seconds) stops at a checkpoint (`cells.stop_when_late`);
-    both stay pending (local executor only). With `report`, the study's
-    report is written to out/report at the end, still under the lock, so that no other study
-    process writes cells while the report reads them."""
+    both stay pending (local executor only). `bf16` (on, off) trains and sweeps this
+    session's cells at that setting in place of their config's auto, which stays theirs: an
+    env made in bf16 goes on where auto means fp32 (a CPU without bf16 hardware, on emulated
+    bf16 matmuls: dtbench.device.bf16_kernels), still one precision per env. With `report`,
+    the study's report is written to out/report at the end, still under the lock, so that no
+    other study process writes cells while the report reads them."""
     out = Path(out)
     chosen = select_cells(study, envs, datasets)
     if workers is not None and workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
+    if bf16 is not None and bf16 not in ("on", "off"):
+        raise UserError(f"--bf16 must be on or off, got {bf16!r}")
     if deadline is not None and executor != "local":
         raise UserError("--time-limit works with the local executor only")
     (out / "runs").mkdir(parents=True, exist_ok=True)
     lock = lock_study(out)  # another study on this directory is refused
     try:
-        cells = _run_locked(study, out, chosen, executor, address, live, workers, deadline)
+        cells = _run_locked(study, out, chosen, executor, address, live, workers, deadline, bf16)
         if report:
             write_study_report(study, out)
         return cells
@@ -170,7 +176,7 @@ def run_study(
 
 
 def _run_locked(
-    study, out, chosen, executor, address, live, workers, deadline=None
+    study, out, chosen, executor, address, live, workers, deadline=None, bf16=None
 ) -> dict[str, dict]:
     if Path(study.source).resolve() != (out / "study.toml").resolve():
         shutil.copyfile(study.source, out / "study.toml")
@@ -184,7 +190,8 @@ def _run_locked(
     jobs = []
     for c in chosen:
         try:
-            jobs.append(cell_job(study, c, dataset_path(out, c.dataset), out / "runs" / c.name))
+            run = out / "runs" / c.name
+            jobs.append(cell_job(study, c, dataset_path(out, c.dataset), run, bf16))
         except UserError as e:  # a cell whose config is invalid fails alone
             on_event(c.name, {"status": "failed", "error": str(e)})
     if live is not None:

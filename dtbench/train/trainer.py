@@ -15,7 +15,14 @@ import torch.nn.functional as F
 
 from dtbench.data.format import Trajectories, load
 from dtbench.data.sampler import Batch, SegmentSampler, state_stats, top_episodes
-from dtbench.device import autocast, pick_device, precision_name, use_bf16
+from dtbench.device import (
+    autocast,
+    bf16_kernels,
+    kernels_name,
+    pick_device,
+    precision_name,
+    use_bf16,
+)
 from dtbench.errors import UserError
 from dtbench.fsutil import check_out_path, save_torch, write_json, write_with
 from dtbench.models import build_model, count_parameters
@@ -68,12 +75,21 @@ def action_loss(pred: torch.Tensor, batch: Batch) -> torch.Tensor:
 class TrainingRun:
     """A run directory being trained: fresh, or resumed from its checkpoint."""
 
-    def __init__(self, run: Path, cfg: TrainConfig, data: Trajectories, meta: dict[str, Any]):
+    def __init__(
+        self,
+        run: Path,
+        cfg: TrainConfig,
+        data: Trajectories,
+        meta: dict[str, Any],
+        bf16: str | None = None,
+    ):
+        """`bf16` (auto, on, off) overrides the config's setting for this process only (a
+        study's `--bf16`: the precision of an env's cells on a machine whose auto differs)."""
         self.run, self.cfg, self.meta = Path(run), cfg, meta
         if cfg.threads > 0:
             torch.set_num_threads(cfg.threads)
         self.device = pick_device(cfg.device)
-        self.bf16 = use_bf16(cfg.bf16, self.device)
+        self.bf16 = use_bf16(bf16 or cfg.bf16, self.device)
         torch.manual_seed(cfg.seed)
         self.model = build_model(cfg.model, meta.get("model_source")).to(self.device)
         self.own_loss = callable(getattr(self.model, "loss", None))
@@ -157,7 +173,7 @@ class TrainingRun:
         t_start = time.perf_counter()
         t_log, step_log, loss_sum, n_loss = t_start, self.step, 0.0, 0
         start_step = self.step
-        with open(metrics_path, "a", newline="") as mf:
+        with open(metrics_path, "a", newline="") as mf, bf16_kernels(self.device, self.bf16):
             writer = csv.DictWriter(mf, fieldnames=METRIC_FIELDS)
             if new_file:
                 writer.writeheader()
@@ -311,10 +327,10 @@ def new_run_meta(cfg: TrainConfig, dataset: Path, data: Trajectories, n_params: 
 
 
 def start_run(
-    dataset: Path, cfg: TrainConfig, run: Path, force: bool = False
+    dataset: Path, cfg: TrainConfig, run: Path, force: bool = False, bf16: str | None = None
 ) -> tuple[TrainingRun, Trajectories]:
     """Create the run directory for a fresh run (refusing to overwrite one without force).
-    Every check runs first: a refused run leaves nothing on disk."""
+    Every check runs first: a refused run leaves nothing on disk. `bf16`: TrainingRun's."""
     import shutil
 
     data = load(dataset)
@@ -333,8 +349,9 @@ def start_run(
         check_out_path(run, force)
     n_params = count_parameters(build_model(cfg.model))
     meta = new_run_meta(cfg, dataset, data, n_params)
-    tr = TrainingRun(run, cfg, data, meta)
+    tr = TrainingRun(run, cfg, data, meta, bf16)
     meta["precision"], meta["machine"] = precision_name(tr.bf16), machine()
+    _record_kernels(meta, tr, bf16)
     meta["reads_history"] = reads_history(tr.model)  # labels drop K for a model that says no
     if run.exists():
         shutil.rmtree(run)
@@ -346,14 +363,29 @@ def start_run(
     return tr, data
 
 
+def _record_kernels(meta: dict[str, Any], tr: TrainingRun, bf16: str | None) -> None:
+    """run.json's `bf16_kernels` (native or emulated: dtbench.device.bf16_kernels) and the
+    `bf16_override` a study's --bf16 gave, where there is one."""
+    kernels = kernels_name(tr.device, tr.bf16)
+    for key, value in (("bf16_kernels", kernels), ("bf16_override", bf16)):
+        if value:
+            meta[key] = value
+        else:
+            meta.pop(key, None)
+
+
 # what a resume may change: the rest would make it another run
 RESUME_CHANGES = ("steps", "device", "threads")
 
 
 def resume_run(
-    run: Path, dataset: Path | None = None, changes: dict[str, Any] | None = None
+    run: Path,
+    dataset: Path | None = None,
+    changes: dict[str, Any] | None = None,
+    bf16: str | None = None,
 ) -> tuple[TrainingRun, Trajectories] | None:
     """Reopen a run directory at its checkpoint; the dataset must be the same file content.
+    `bf16`: TrainingRun's.
 
     `changes` may raise `steps` (to extend the run) and set `device` and `threads`; any
     other key is refused. A finished run that is not extended is left untouched: None.
@@ -391,16 +423,26 @@ def resume_run(
         data = load(path)
         if not same_dataset(meta["dataset"]["fingerprint"], path, data):
             raise UserError(f"{path} is not the dataset {run} was trained on (fingerprint differs)")
-    tr = TrainingRun(run, cfg, data, meta)
+    tr = TrainingRun(run, cfg, data, meta, bf16)
     if at:
         tr.load_checkpoint()
     else:  # killed before its first checkpoint: start again from step 0
         tr._trim_metrics()
     here, before = precision_name(tr.bf16), precisions(meta)
-    if at and before and before[-1] != here:  # bf16 "auto" on another kind of machine
+    kernels = kernels_name(tr.device, tr.bf16)
+    recorded = [meta.get("bf16_kernels")] + [
+        c.get("bf16_kernels") for c in meta.get("precision_changes", [])
+    ]
+    # a bf16 run made before run.json recorded its kernels ran on native ones
+    was = recorded[-1] or ("native" if before and before[-1] == precision_name(True) else None)
+    if at and before and (before[-1] != here or (kernels and was and kernels != was)):
+        # bf16 "auto" on another kind of machine, or bf16 now on emulated kernels
+        change = {"at_step": tr.step, "precision": here, "machine": machine()}
         meta.setdefault("precision_changes", []).append(
-            {"at_step": tr.step, "precision": here, "machine": machine()}
+            {**change, **({"bf16_kernels": kernels} if kernels else {})}
         )
+    elif not at:
+        _record_kernels(meta, tr, bf16)
     if changes:
         meta["config"] = cfg.to_dict()
         meta.setdefault("changed_on_resume", []).append({"at": utc_now(), **changes})

@@ -1,7 +1,7 @@
 """Take one env's cells out of the grid, so that the study makes them again on another kind
 of machine (README.md, "If an env's kind of machine does not come back"):
 
-    python docs/results/seed-study-v2/move_env.py GRID_DIR ENV DEST_DIR
+    python docs/results/seed-study-v2/move_env.py GRID_DIR ENV DEST_DIR [--keep LEVEL]...
 
 Every run of ENV under GRID_DIR/runs/ moves, unchanged, to DEST_DIR/runs/; DEST_DIR/study.json
 keeps their study.json entries and ENV's dataset records (what they cost, where their data
@@ -11,7 +11,11 @@ ENV` collects ENV's data on its own machine and trains every cell from step 0. R
 nothing changed, while a study runs in GRID_DIR, for an env with no cell there, or where
 DEST_DIR already holds a run of the same name. Both study.json files are written whole and
 renamed into place before any run moves, so a run stopped half-way is finished by running it
-again. It prints the `git add` that records the move.
+again. It prints the `git add` that records the move. `--keep LEVEL` (repeatable) leaves
+that level's cells and dataset record in the grid: a level whose data are the same on every
+machine (medium-replay, cut from a shipped buffer) and whose cells are already at the
+precision of the machine the env moves to (README.md, "Medium-replay in bf16 on any
+machine").
 """
 
 from __future__ import annotations
@@ -30,8 +34,14 @@ class Refused(Exception):
     pass
 
 
-def move(grid: Path, env: str, dest: Path) -> list[str]:
-    """Moves ENV's cells; returns the names of the runs moved."""
+def _level(name: str, env: str) -> str:
+    """The level of a cell ("hopper-medium-replay__dt__seed0") or of a dataset key."""
+    return name.split("__")[0][len(env) + 1 :]
+
+
+def move(grid: Path, env: str, dest: Path, keep: tuple[str, ...] = ()) -> list[str]:
+    """Moves ENV's cells but those of the levels in `keep`; returns the names of the runs
+    moved."""
     path = grid / STATE
     if not path.is_file():
         raise Refused(f"no study in {grid} (it has no {STATE})")
@@ -39,6 +49,9 @@ def move(grid: Path, env: str, dest: Path) -> list[str]:
         raise Refused(f"{grid} is in use by a study ({holder}); stop it first")
     doc = read_json(path)
     names = [n for n in doc.get("cells", {}) if name_parts(n)[0] == env]
+    if unknown := sorted(set(keep) - {_level(n, env) for n in names}):
+        raise Refused(f"--keep {unknown[0]}: no {env} cell of that level in {grid}")
+    names = [n for n in names if _level(n, env) not in keep]
     if not names:
         envs = sorted({name_parts(n)[0] for n in doc.get("cells", {})})
         raise Refused(f"no {env} cell in {grid} (its envs: {', '.join(envs) or 'none'})")
@@ -53,7 +66,9 @@ def move(grid: Path, env: str, dest: Path) -> list[str]:
         c = doc["cells"][n]  # reset (its record is in DEST), has nothing to add
         if c != {"status": "pending"} or (n in runs and n not in kept_cells):
             kept_cells[n] = c
-    keys = [k for k in doc.get("datasets", {}) if name_parts(k)[0] == env]
+    keys = [
+        k for k in doc.get("datasets", {}) if name_parts(k)[0] == env and _level(k, env) not in keep
+    ]
     kept_data = {**kept.get("datasets", {}), **{k: doc["datasets"][k] for k in keys}}
     dest.mkdir(parents=True, exist_ok=True)
     write_json(
@@ -77,12 +92,17 @@ def move(grid: Path, env: str, dest: Path) -> list[str]:
 
 
 def main(args: list[str]) -> int:
+    keep: list[str] = []
+    while "--keep" in args:
+        i = args.index("--keep")
+        keep += args[i + 1 : i + 2]
+        args = args[:i] + args[i + 2 :] if i + 1 < len(args) else []
     if len(args) != 3:
-        print("usage: move_env.py GRID_DIR ENV DEST_DIR", file=sys.stderr)
+        print("usage: move_env.py GRID_DIR ENV DEST_DIR [--keep LEVEL]...", file=sys.stderr)
         return 2
     grid, env, dest = Path(args[0]), args[1], Path(args[2])
     try:
-        runs = move(grid, env, dest)
+        runs = move(grid, env, dest, tuple(keep))
     except (Refused, UserError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
