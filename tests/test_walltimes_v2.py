@@ -11,6 +11,7 @@ _spec.loader.exec_module(walltimes)
 
 AMX = {"cpu": "Xeon", "cpu_id": "family 6 model 143", "isa": "amx"}
 EPYC = {"cpu": "AMD EPYC", "cpu_id": "family 25 model 17", "isa": "avx512f"}
+AVX2 = {"cpu": "AMD EPYC", "cpu_id": "family 25 model 1", "isa": "avx2"}
 
 
 def study(tmp_path: Path) -> Path:
@@ -23,6 +24,8 @@ def study(tmp_path: Path) -> Path:
         "hopper-medium__dt__seed3": None,
         "hopper-medium__bc__seed0": None,  # a configuration with no done cell anywhere
         "walker2d-medium__dt__seed0": (4000.0, 400.0, "fp32", EPYC),
+        # bf16 on emulated matmuls (a CPU without bf16 hardware): tabled apart
+        "walker2d-medium__rvs__seed0": (900.0, 90.0, "bf16 autocast", AVX2),
     }
     state = {}
     for name, c in cells.items():
@@ -33,7 +36,10 @@ def study(tmp_path: Path) -> Path:
         state[name] = {"status": "done", "train_s": train, "sweep_s": sweep}
         run = out / "runs" / name
         run.mkdir(parents=True)
-        (run / "run.json").write_text(json.dumps({"precision": precision, "machine": m}))
+        meta = {"precision": precision, "machine": m}
+        if m is AVX2:
+            meta["bf16_kernels"] = "emulated"
+        (run / "run.json").write_text(json.dumps(meta))
     data = {"hopper-medium": {"transitions": 1000, "collect_s": 12.34}}
     doc = {"name": "seed-study-v2", "cells": state, "datasets": data}
     (out / "study.json").write_text(json.dumps(doc))
@@ -48,7 +54,7 @@ def row(text: str, *start: str) -> list[str]:
 
 def test_the_tables_give_medians_ranges_hours_and_what_is_left(tmp_path):
     text = walltimes.tables(study(tmp_path))
-    assert "4 of 6 cells done" in text
+    assert "5 of 7 cells done" in text
     dt = row(text, "hopper", "dt")
     assert dt[2] == "3" and dt[4] == "2,000 (1,000–3,000)" and dt[5] == "200 (100–300)"
     assert dt[6] == f"{6600 / 3600:.1f}"
@@ -56,10 +62,13 @@ def test_the_tables_give_medians_ranges_hours_and_what_is_left(tmp_path):
     assert "bf16 autocast on Xeon (family 6 model 143, amx) (2)" in dt[3]
     assert "fp32 on AMD EPYC (family 25 model 17, avx512f) (1)" in dt[3]
     assert row(text, "walker2d", "dt")[4] == "4,000"  # one cell: no range
+    rvs = "bf16 autocast (emulated bf16 matmuls) on AMD EPYC (family 25 model 1, avx2)"
+    assert row(text, "walker2d", "rvs")[3].startswith(rvs)
+    assert "emulated" not in dt[3]
     # left: hopper's dt seed3 at the median of its done cells, 2,200 s; bc has nothing to go by
     left = row(text, "hopper", f"{6600 / 3600:.1f}")
     assert left[2] == "2" and left[3] == f"{2200 / 3600:.1f} + 1 cells unknown"
-    assert row(text, "walker2d", f"{4400 / 3600:.1f}")[2:] == ["0", "0.0"]
+    assert row(text, "walker2d", f"{5390 / 3600:.1f}")[2:] == ["0", "0.0"]
     assert row(text, "hopper-medium")[1:] == ["1,000", "12.3"]
 
 

@@ -34,13 +34,18 @@ MOVED = [HERE / "walker2d-avx2", HERE / "hopper-amx"]  # cells taken out by move
 def machine(run: Path) -> str:
     """'PRECISION on CPU (family/model, ISA)' of a run, as `dtbench study --status` names
     them: the precision from run.json, or from its sweeps for a run made before run.json
-    recorded it."""
+    recorded it; bf16 on emulated matmuls (a CPU without bf16 hardware) says so."""
     try:
         meta = json.loads((run / "run.json").read_text())
     except (OSError, ValueError):
         return "no run.json"
     cpu = cpu_label(meta, missing="a CPU not recorded")
-    return f"{' + '.join(run_precisions(run, meta)) or 'precision not recorded'} on {cpu}"
+    kernels = [meta.get("bf16_kernels")] + [
+        c.get("bf16_kernels") for c in meta.get("precision_changes", [])
+    ]
+    emulated = " (emulated bf16 matmuls)" if "emulated" in kernels else ""  # dtbench.device
+    precs = " + ".join(run_precisions(run, meta)) or "precision not recorded"
+    return f"{precs}{emulated} on {cpu}"
 
 
 def spread(xs: list[float]) -> str:
