@@ -145,10 +145,9 @@ def made_on(out: Path, cells: dict[str, dict]) -> dict[str, dict[str, Any]]:
         except (OSError, ValueError):
             continue
         env = got.setdefault(name_parts(name)[0], {"precision": {}, "cpu": {}})
-        kernels = [meta.get("bf16_kernels")] + [
-            c.get("bf16_kernels") for c in meta.get("precision_changes", [])
-        ]
-        emulated = " (emulated bf16 matmuls)" if "emulated" in kernels else ""
+        from dtbench.train.rundir import bf16_kernels_of
+
+        emulated = " (emulated bf16 matmuls)" if "emulated" in bf16_kernels_of(meta) else ""
         for prec in dict.fromkeys(run_precisions(run, meta)):
             prec += emulated if prec == "bf16 autocast" else ""
             env["precision"][prec] = env["precision"].get(prec, 0) + 1

@@ -115,6 +115,15 @@ def precisions(meta: dict[str, Any]) -> list[str]:
     return ([first] if first else []) + [c["precision"] for c in meta.get("precision_changes", [])]
 
 
+def bf16_kernels_of(meta: dict[str, Any]) -> list[str | None]:
+    """The bf16 kernels a run trained on, in order with `precisions` (run.json
+    `bf16_kernels`, then each change's; None where none is recorded: fp32, or a bf16 run made
+    before dtbench recorded them, which ran on native ones)."""
+    return [meta.get("bf16_kernels")] + [
+        c.get("bf16_kernels") for c in meta.get("precision_changes", [])
+    ]
+
+
 def read_run(run: Path) -> dict[str, Any]:
     """run.json of a run directory, validated; one-line errors for what is not a run."""
     run = Path(run)

@@ -36,6 +36,7 @@ from dtbench.train.rundir import (
     METRICS,
     RUN_JSON,
     WEIGHTS,
+    bf16_kernels_of,
     content_fingerprint,
     kept_weights,
     precisions,
@@ -430,11 +431,10 @@ def resume_run(
         tr._trim_metrics()
     here, before = precision_name(tr.bf16), precisions(meta)
     kernels = kernels_name(tr.device, tr.bf16)
-    recorded = [meta.get("bf16_kernels")] + [
-        c.get("bf16_kernels") for c in meta.get("precision_changes", [])
-    ]
     # a bf16 run made before run.json recorded its kernels ran on native ones
-    was = recorded[-1] or ("native" if before and before[-1] == precision_name(True) else None)
+    was = bf16_kernels_of(meta)[-1] or (
+        "native" if before and before[-1] == precision_name(True) else None
+    )
     if at and before and (before[-1] != here or (kernels and was and kernels != was)):
         # bf16 "auto" on another kind of machine, or bf16 now on emulated kernels
         change = {"at_step": tr.step, "precision": here, "machine": machine()}

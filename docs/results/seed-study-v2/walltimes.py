@@ -25,6 +25,7 @@ from pathlib import Path
 from dtbench.study.consistency import cpu_label, run_precisions
 from dtbench.study.spec import name_parts
 from dtbench.study.state import cell_estimates
+from dtbench.train.rundir import bf16_kernels_of
 
 HERE = Path(__file__).parent
 DEFAULT = [HERE / "budget", HERE / "precision", HERE / "grid"]
@@ -40,10 +41,7 @@ def machine(run: Path) -> str:
     except (OSError, ValueError):
         return "no run.json"
     cpu = cpu_label(meta, missing="a CPU not recorded")
-    kernels = [meta.get("bf16_kernels")] + [
-        c.get("bf16_kernels") for c in meta.get("precision_changes", [])
-    ]
-    emulated = " (emulated bf16 matmuls)" if "emulated" in kernels else ""  # dtbench.device
+    emulated = " (emulated bf16 matmuls)" if "emulated" in bf16_kernels_of(meta) else ""
     precs = " + ".join(run_precisions(run, meta)) or "precision not recorded"
     return f"{precs}{emulated} on {cpu}"
 
