@@ -857,6 +857,30 @@ def test_a_time_limit_starts_only_the_cells_that_fit(monkeypatch, workers):
         assert done == [j.cell for j in jobs]
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_with_fill_a_worker_no_cell_fits_takes_one_that_gets_to_a_checkpoint(monkeypatch, workers):
+    """--fill: the cells that finish in time go first; then a worker takes the first cell
+    in order that reaches a checkpoint in the time left; a cell that does neither waits."""
+    import dtbench.study.cells as cells
+    from dtbench.study.executors import local_executor
+
+    monkeypatch.setattr(cells, "run_cell", _instant)
+    jobs = [_Job(n) for n in ("a-long", "b-huge", "c-long", "d")]
+    done = []
+    held = local_executor(
+        jobs,
+        1,
+        lambda name, info: info["status"] == "done" and done.append(name),
+        workers,
+        fits=lambda job: job.cell == "d",
+        advances=lambda job: job.cell.endswith("long"),
+    )
+    assert [j.cell for j in held] == ["b-huge"]
+    assert sorted(done) == ["a-long", "c-long", "d"]
+    if workers == 1:
+        assert done == ["d", "a-long", "c-long"]
+
+
 def test_time_limit_fits_goes_by_the_done_cells_of_each_configuration(tmp_path):
     from types import SimpleNamespace
 
@@ -898,6 +922,44 @@ def test_time_limit_fits_goes_by_the_done_cells_of_each_configuration(tmp_path):
     for c in cells.values():
         c["status"] = "pending"
     assert fits(1) == {n.split("__", 1)[1] for n in cells}
+
+
+def test_time_limit_advances_goes_by_the_seconds_to_a_cells_next_checkpoint(tmp_path):
+    """--fill's second pick: a cell whose next checkpoint comes within the time left, at its
+    estimate's seconds per step (sweeps included) times today's pace; a started cell counts
+    from the steps it has trained, and its last stretch may be shorter than the interval."""
+    from types import SimpleNamespace
+
+    from dtbench.study.runner import time_limit_advances
+
+    cells = {
+        "hopper-medium__dt__seed0": {"status": "done", "train_s": 900.0, "sweep_s": 100.0},
+        "hopper-medium__dt__seed1": {"status": "pending"},  # 1 s/step, 100 steps: 100 s
+        "hopper-medium__dt__seed2": {"status": "pending"},  # 950 of 1000 trained: 50 s
+        "hopper-medium__dt__seed3": {"status": "pending"},  # 320 trained: 80 s to step 400
+    }
+    for name, step in (("hopper-medium__dt__seed2", 950), ("hopper-medium__dt__seed3", 320)):
+        run = tmp_path / "runs" / name
+        run.mkdir(parents=True)
+        (run / "run.json").write_text(json.dumps({"config": {"steps": 1000}}))
+        (run / "metrics.csv").write_text(f"step,loss\n100,1\n{step},1\n")
+        (run / "checkpoint.pt").write_bytes(b"")
+    state = SimpleNamespace(cells=cells)
+    now = 1000.0
+
+    def advances(left):
+        f = time_limit_advances(tmp_path, state, deadline=now + left, clock=lambda: now)
+        return {
+            n.rsplit("__", 1)[1]
+            for n, c in cells.items()
+            if c["status"] != "done"
+            and f(SimpleNamespace(cell=n, config={"steps": 1000, "checkpoint_every": 100}))
+        }
+
+    assert advances(49) == set()
+    assert advances(50) == {"seed2"}
+    assert advances(80) == {"seed2", "seed3"}
+    assert advances(100) == {"seed1", "seed2", "seed3"}
 
 
 def test_a_time_limit_goes_by_how_fast_the_running_cells_train_today(tmp_path):
@@ -946,9 +1008,15 @@ def test_a_time_limit_goes_by_how_fast_the_running_cells_train_today(tmp_path):
     assert not time_limit_fits(tmp_path, state, now + 40, clock=lambda: now)(bc)
 
 
+def _limit(deadline, sweep_s=0.0, step_s=None, fill=False):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(deadline=deadline, sweep_s=sweep_s, step_s=step_s, fill=fill)
+
+
 def test_a_cell_stops_at_a_checkpoint_only_when_its_pace_would_end_past_its_time():
     """Right after each checkpoint, the steps left at this session's seconds per step so far
-    against `train_by`: one second more than it has stops it; exactly enough does not, nor
+    against the deadline: one second more than it has stops it; exactly enough does not, nor
     does any step that is not a checkpoint or the last one."""
     from types import SimpleNamespace
 
@@ -956,7 +1024,7 @@ def test_a_cell_stops_at_a_checkpoint_only_when_its_pace_would_end_past_its_time
 
     now = [1000.0]
     tr = SimpleNamespace(step=20, cfg=SimpleNamespace(steps=120, checkpoint_every=10))
-    late = stop_when_late(tr, train_by=1100.0, clock=lambda: now[0])  # resumed at step 20
+    late = stop_when_late(tr, _limit(1100.0), clock=lambda: now[0])  # resumed at step 20
     now[0] = 1010.0
     late(25)  # not a checkpoint: goes on whatever the clock says
     late(30)  # 1 s/step since step 20, 90 steps left: ends at 1100, just in time
@@ -965,11 +1033,60 @@ def test_a_cell_stops_at_a_checkpoint_only_when_its_pace_would_end_past_its_time
         late(40)  # 1.025 s/step: 80 steps end at 1102.5
     now[0] = 5000.0
     late(120)  # the last step: training is over, nothing to stop
-    assert stop_when_late(tr, train_by=1e9, clock=lambda: now[0])(40) is None
+    assert stop_when_late(tr, _limit(1e9), clock=lambda: now[0])(40) is None
+
+
+def test_a_cells_sweep_time_is_kept_back_at_its_own_pace_against_its_done_twins():
+    """The sweeps' expected seconds scale with how much slower this session trains the
+    cell than its done twins trained: at twice their seconds per step, twice their sweep."""
+    from types import SimpleNamespace
+
+    from dtbench.study.cells import OutOfTime, stop_when_late
+
+    tr = SimpleNamespace(step=20, cfg=SimpleNamespace(steps=120, checkpoint_every=10))
+    # 1 s/step today against the twins' 0.5: their 10 s of sweeps take 20; training ends at 1100
+    stop_when_late(tr, _limit(1120.0, 10.0, 0.5), clock=iter([1000.0, 1010.0]).__next__)(30)
+    with pytest.raises(OutOfTime):
+        stop_when_late(tr, _limit(1119.0, 10.0, 0.5), clock=iter([1000.0, 1010.0]).__next__)(30)
+    # at the twins' own pace, their 10 s
+    stop_when_late(tr, _limit(1110.0, 10.0, 1.0), clock=iter([1000.0, 1010.0]).__next__)(30)
+    with pytest.raises(OutOfTime):  # no twins: no pace to go by, their seconds as they are
+        stop_when_late(tr, _limit(1109.0, 10.0), clock=iter([1000.0, 1010.0]).__next__)(30)
+
+
+def test_with_fill_a_late_cell_trains_on_to_its_last_checkpoint_before_the_limit():
+    """--fill: a cell that cannot finish goes on while its next checkpoint falls within the
+    limit, and stops at the last such one; the stretch that ends training must still fit
+    with its sweeps, or a finished cell's sweeps would run past the limit."""
+    from types import SimpleNamespace
+
+    from dtbench.study.cells import OutOfTime, stop_when_late
+
+    now = [1000.0]
+    tr = SimpleNamespace(step=20, cfg=SimpleNamespace(steps=120, checkpoint_every=10))
+    late = stop_when_late(tr, _limit(1050.0, fill=True), clock=lambda: now[0])
+    for step in (30, 40, 50, 60):  # 1 s/step: each next checkpoint by 1050
+        now[0] = 1000.0 + step - 20
+        late(step)
+    now[0] = 1050.0
+    with pytest.raises(OutOfTime, match="stopped at step 70"):
+        late(70)  # step 80 would come at 1060
+    with pytest.raises(OutOfTime, match="stopped at step 30"):  # the same without --fill
+        stop_when_late(tr, _limit(1050.0), clock=iter([1000.0, 1010.0]).__next__)(30)
+    # at step 110 of 120 the next checkpoint is the end: training ends at 1020, its 10 s of
+    # sweeps at 1030, past 1025: it stops although the checkpoint itself would fit
+    tr = SimpleNamespace(step=100, cfg=SimpleNamespace(steps=120, checkpoint_every=10))
+    with pytest.raises(OutOfTime, match="stopped at step 110"):
+        stop_when_late(
+            tr, _limit(1025.0, 10.0, 1.0, fill=True), clock=iter([1000.0, 1010.0]).__next__
+        )(110)
+    stop_when_late(tr, _limit(1030.0, 10.0, 1.0, fill=True), clock=iter([1000.0, 1010.0]).__next__)(
+        110
+    )
 
 
 def test_a_cell_stopped_by_the_time_limit_is_pending_and_resumes_exactly(tmp_path):
-    """A cell whose training would end past its `train_by` stops at its first checkpoint,
+    """A cell whose training would end past its deadline stops at its first checkpoint,
     pending (not failed), with the checkpoint to resume from and no sweep; run again it
     resumes there and ends as the same cell trained at once."""
     from dataclasses import replace
@@ -982,12 +1099,12 @@ def test_a_cell_stopped_by_the_time_limit_is_pending_and_resumes_exactly(tmp_pat
     prepare_datasets(study, out)
     c = study.cells[0]
     job = cell_job(study, c, dataset_path(out, c.dataset), out / "runs" / c.name)
-    stopped = run_cell(replace(job, train_by=time.time()))  # no time left at all
+    stopped = run_cell(replace(job, deadline=time.time()))  # no time left at all
     assert stopped["status"] == "pending" and stopped["stopped_at"] == 20, stopped
     run = Path(job.run)
     assert (run / "checkpoint.pt").is_file() and not (run / "sweep").exists()
     assert json.loads((run / "run.json").read_text())["status"] == "running"
-    done = run_cell(replace(job, train_by=time.time() + 3600))  # an hour: no stop
+    done = run_cell(replace(job, deadline=time.time() + 3600))  # an hour: no stop
     assert done["status"] == "done" and done["resumed"] == "resumed at step 20", done
     once = run_cell(replace(job, run=str(tmp_path / "once")))  # no time limit
     assert once["status"] == "done" and once["resumed"] == "trained from scratch"
@@ -999,11 +1116,11 @@ def test_a_cell_stopped_by_the_time_limit_is_pending_and_resumes_exactly(tmp_pat
 def test_a_time_limit_keeps_back_each_cells_sweep_time_and_counts_stopped_cells_pace(
     tmp_path, monkeypatch
 ):
-    """Each job's train_by is the deadline less its configuration's median sweep seconds; a
+    """Each job carries the deadline and its configuration's median sweep seconds; a
     cell this run stopped counts in today's pace as a running one does, and the next run
     forgets the stop."""
     import dtbench.study.runner as runner
-    from dtbench.study.state import StateFile, sweep_estimate, todays_pace
+    from dtbench.study.state import StateFile, step_estimate, sweep_estimate, todays_pace
 
     cells = {
         "hopper-medium__dt__seed0": {"status": "done", "train_s": 400.0, "sweep_s": 30.0},
@@ -1014,6 +1131,8 @@ def test_a_time_limit_keeps_back_each_cells_sweep_time_and_counts_stopped_cells_
     }
     assert sweep_estimate(cells, "hopper-medium__dt__seed2") == pytest.approx(40.0)
     assert sweep_estimate(cells, "hopper-medium__bc__seed0") == 0.0
+    assert step_estimate(cells, "hopper-medium__dt__seed2", 400) == pytest.approx(1.0)
+    assert step_estimate(cells, "hopper-medium__bc__seed0", 400) is None
     run = tmp_path / "runs" / "hopper-medium__dt__seed2"
     run.mkdir(parents=True)
     (run / "run.json").write_text(json.dumps({"config": {"steps": 400}}))
@@ -1030,7 +1149,10 @@ def test_a_time_limit_keeps_back_each_cells_sweep_time_and_counts_stopped_cells_
     study = load_study(str(tiny(tmp_path)))
     out = tmp_path / "out"
     run_study(study, out, workers=1, deadline=12345.0)
-    assert {j.train_by for j in seen} == {12345.0}  # no done cell: no sweep time to go by
+    # no done cell: no sweep time nor pace to go by
+    assert {(j.deadline, j.sweep_s, j.step_s, j.fill) for j in seen} == {
+        (12345.0, 0.0, None, False)
+    }
     state = json.loads((out / "study.json").read_text())
     name = study.cells[0].name
     state["cells"][name].update(status="pending", stopped_at=20)
@@ -1057,6 +1179,12 @@ def test_a_study_says_which_cells_its_time_limit_stopped_and_resumes_them(
     state = json.loads((out / "study.json").read_text())["cells"]
     assert {c["resumed"] for c in state.values()} == {"resumed at step 20"}
     assert not any("stopped_at" in c for c in state.values())
+
+
+def test_fill_without_a_time_limit_is_a_one_line_error(cli, tmp_path):
+    out = tmp_path / "out"
+    r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1, "--fill")
+    assert r.code == 2 and "--fill goes with --time-limit" in r.err and not out.exists()
 
 
 def test_an_env_without_a_configuration_goes_by_how_slow_it_ran_the_others(tmp_path):

@@ -119,6 +119,13 @@ def study(
         "done cells of its configuration at today's pace (2h, 90m, 1h30m), and stop a started "
         "cell at a checkpoint once its own pace says it would not; the rest stay pending",
     ),
+    fill: bool = typer.Option(
+        False,
+        "--fill",
+        help="with --time-limit, where checkpoints outlive this run: a cell that cannot "
+        "finish in time trains on to its last checkpoint before the limit, and a worker that "
+        "no cell fits starts one anyway; the next run resumes them first",
+    ),
     bf16: str = typer.Option(
         None,
         "--bf16",
@@ -152,6 +159,8 @@ def study(
         raise UserError(f"unknown executor '{executor}': local or ray")
     if workers is not None and workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
+    if fill and time_limit is None:
+        raise UserError("--fill goes with --time-limit (it fills the time limit)")
     deadline = None if time_limit is None else time.time() + parse_duration(time_limit)
     s = load_study(name)
     chosen = {c.name for c in select_cells(s, env, dataset)}
@@ -218,6 +227,7 @@ def study(
                 deadline=deadline,
                 report=report,
                 bf16=bf16,
+                fill=fill,
             )
     else:  # a log file: one line per cell that finishes or fails, as it happens
         cells = run_study(
@@ -232,6 +242,7 @@ def study(
             deadline=deadline,
             report=report,
             bf16=bf16,
+            fill=fill,
         )
     # written under the study's lock by run_study; none when no cell has finished
     rep = target / "report" if report and (target / "report" / "report.md").is_file() else None

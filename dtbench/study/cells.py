@@ -28,9 +28,15 @@ class Job:
     episodes: int
     max_steps: int | None
     threads: int
-    # with a study's time limit: the time (time.time()) by which training must end for the
-    # cell's sweeps to end within it; training stops at a checkpoint once it cannot
-    train_by: float | None = None
+    # with a study's time limit: its end (a time.time()); the median sweep seconds and
+    # training seconds per step of the done cells of the cell's configuration in its env
+    # (what its sweeps will take, scaled by how fast this session trains it); and `fill`:
+    # checkpoints outlive the run, so a cell that cannot finish trains on to its last
+    # checkpoint before the limit (`stop_when_late`)
+    deadline: float | None = None
+    sweep_s: float = 0.0
+    step_s: float | None = None
+    fill: bool = False
     # with a study's --bf16: the precision setting this session trains and sweeps in, in
     # place of the config's (which stays the cell's: run.json records the override)
     bf16: str | None = None
@@ -117,35 +123,46 @@ def sweeps_of(job: Job) -> list[tuple[str, int | None]]:
 
 
 class OutOfTime(Exception):
-    """A cell's training stopped at a checkpoint: at its pace it would end past `train_by`."""
+    """A cell's training stopped at a checkpoint: at its pace it would end past its time."""
 
     def __init__(self, step: int, per_step: float) -> None:
         super().__init__(f"stopped at step {step} by the time limit ({per_step:.2f} s/step)")
         self.step = step
 
 
-def stop_when_late(tr, train_by: float, clock=time.time) -> Callable[[int], None]:
-    """An on_step for `Trainer.train`: right after each checkpoint (the trainer saves it
-    before it calls on_step), raise OutOfTime when the steps left, at this session's seconds
-    per step so far, would end training past `train_by`. A cell that started by the done
-    cells' estimate but trains slower today (another kind of machine, a busy day) then stops
-    where it can resume, instead of running past the limit and losing what it trained."""
-    t0, s0, steps = clock(), tr.step, tr.cfg.steps
+def stop_when_late(tr, job: Job, clock=time.time) -> Callable[[int], None]:
+    """An on_step for `Trainer.train` under a time limit (`job.deadline`). Right after each
+    checkpoint (the trainer saves it before it calls on_step) it projects the end of training
+    from this session's seconds per step so far, and adds the cell's sweeps: the done cells'
+    median sweep seconds (`job.sweep_s`) times this session's pace against their training
+    seconds per step (`job.step_s`; sweeps ran 1.6-4.4x slower on a machine that trained
+    2.3-2.7x slower). When that end falls past the limit it raises OutOfTime: a cell that
+    started by the done cells' estimate but trains slower today (another kind of machine, a
+    busy day) stops where it can resume instead of running past the limit and losing what it
+    trained. By default it stops at once, freeing its worker for a cell that fits; with
+    `job.fill` (checkpoints outlive the run) it trains on while its next checkpoint, short
+    of its last step, still falls within the limit, so that a cell longer than any one
+    session's time still advances from run to run."""
+    t0, s0, steps, every = clock(), tr.step, tr.cfg.steps, tr.cfg.checkpoint_every
 
     def on_step(step: int) -> None:
-        if step % tr.cfg.checkpoint_every or step >= steps:
+        if step % every or step >= steps:
             return
         now = clock()
         per_step = (now - t0) / max(step - s0, 1)
-        if now + per_step * (steps - step) > train_by:
-            raise OutOfTime(step, per_step)
+        pace = per_step / job.step_s if job.step_s else 1.0
+        if now + per_step * (steps - step) + job.sweep_s * pace <= job.deadline:
+            return  # it finishes, sweeps included
+        if job.fill and step + every < steps and now + per_step * every <= job.deadline:
+            return  # its next checkpoint is within the limit: train on to it
+        raise OutOfTime(step, per_step)
 
     return on_step
 
 
 def run_cell(job: Job) -> dict[str, Any]:
     """Train (or resume) and sweep one cell. Never raises: failures come back as data; a
-    cell stopped by its job's `train_by` comes back pending, resumable from its checkpoint."""
+    cell stopped by its job's time limit comes back pending, resumable from its checkpoint."""
     import torch
 
     from dtbench.evaluate.sweep import run_sweep
@@ -181,7 +198,7 @@ def run_cell(job: Job) -> dict[str, Any]:
             tr, _ = start_run(Path(job.dataset), cfg, run, bf16=job.bf16)
             how = "trained from scratch"
         if tr is not None:
-            late = None if job.train_by is None else stop_when_late(tr, job.train_by)
+            late = None if job.deadline is None else stop_when_late(tr, job)
             tr.finish(tr.train(on_step=late))
         t1 = time.perf_counter()
         for folder, step in sweeps_of(job):

@@ -33,11 +33,14 @@ def local_executor(
     on_event: Callable,
     workers: int | None = None,
     fits: Callable[[Job], bool] | None = None,
+    advances: Callable[[Job], bool] | None = None,
 ) -> list[Job]:
     """Cells in parallel processes: `workers` at once, by default as many as the cores
     allow at `threads` each. With `fits`, a cell starts only when fits(job) says it still
     can (a time limit): a worker that frees takes the first cell in order that fits, and the
-    cells none of which fits any more are not started. Returns those (the study's pending)."""
+    cells none of which fits any more are not started. With `advances` too, a worker that no
+    cell fits takes the first cell in order that advances(job) (it gets to a checkpoint in
+    the time left; `--fill`). Returns the cells not started (the study's pending)."""
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
     from multiprocessing import get_context
@@ -50,9 +53,12 @@ def local_executor(
     todo = list(jobs)
 
     def next_job() -> Job | None:
-        for i, job in enumerate(todo):
-            if fits is None or fits(job):
-                return todo.pop(i)
+        if fits is None:
+            return todo.pop(0) if todo else None
+        for ok in (fits, advances):  # a cell that finishes in time first
+            for i, job in enumerate(todo):
+                if ok is not None and ok(job):
+                    return todo.pop(i)
         return None
 
     def held() -> list[Job]:

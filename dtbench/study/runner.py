@@ -25,7 +25,15 @@ from dtbench.study.cells import Job, cell_job, finished_cell, needs_dataset
 from dtbench.study.consistency import check_data, check_precision
 from dtbench.study.executors import local_executor, ray_executor
 from dtbench.study.spec import Cell, Study
-from dtbench.study.state import StateFile, cell_estimates, lock_study, sweep_estimate, todays_pace
+from dtbench.study.state import (
+    StateFile,
+    cell_estimates,
+    lock_study,
+    step_estimate,
+    sweep_estimate,
+    todays_pace,
+    trained_steps,
+)
 
 
 def dataset_path(out: Path, key: str) -> Path:
@@ -144,18 +152,22 @@ def run_study(
     report: bool = False,
     datasets: list[str] | None = None,
     bf16: str | None = None,
+    fill: bool = False,
 ) -> dict[str, dict]:
     """The study's cells (those of `envs` and `datasets` only, when given: `select_cells`);
     returns every cell's state.
     With `deadline` (a time.time()), no cell starts that would not finish by then, going by
     `time_limit_fits`, and a started cell whose training turns out too slow to end by then
     (less its sweeps' expected seconds) stops at a checkpoint (`cells.stop_when_late`);
-    both stay pending (local executor only). `bf16` (on, off) trains and sweeps this
-    session's cells at that setting in place of their config's auto, which stays theirs: an
-    env made in bf16 goes on where auto means fp32 (a CPU without bf16 hardware, on emulated
-    bf16 matmuls: dtbench.device.bf16_kernels), still one precision per env. With `report`,
-    the study's report is written to out/report at the end, still under the lock, so that no
-    other study process writes cells while the report reads them."""
+    both stay pending (local executor only). With `fill` too, a cell that cannot finish
+    trains on to its last checkpoint before the deadline, and a worker that no cell fits
+    takes one that reaches a checkpoint in time (`time_limit_advances`). `bf16` (on, off)
+    trains and sweeps this session's cells at that setting in place of their config's auto,
+    which stays theirs: an env made in bf16 goes on where auto means fp32 (a CPU without
+    bf16 hardware, on emulated bf16 matmuls: dtbench.device.bf16_kernels), still one
+    precision per env. With `report`, the study's report is written to out/report at the
+    end, still under the lock, so that no other study process writes cells while the report
+    reads them."""
     out = Path(out)
     chosen = select_cells(study, envs, datasets)
     if workers is not None and workers < 1:
@@ -164,10 +176,14 @@ def run_study(
         raise UserError(f"--bf16 must be on or off, got {bf16!r}")
     if deadline is not None and executor != "local":
         raise UserError("--time-limit works with the local executor only")
+    if fill and deadline is None:
+        raise UserError("--fill goes with --time-limit (it fills the time limit)")
     (out / "runs").mkdir(parents=True, exist_ok=True)
     lock = lock_study(out)  # another study on this directory is refused
     try:
-        cells = _run_locked(study, out, chosen, executor, address, live, workers, deadline, bf16)
+        cells = _run_locked(
+            study, out, chosen, executor, address, live, workers, deadline, bf16, fill
+        )
         if report:
             write_study_report(study, out)
         return cells
@@ -176,7 +192,7 @@ def run_study(
 
 
 def _run_locked(
-    study, out, chosen, executor, address, live, workers, deadline=None, bf16=None
+    study, out, chosen, executor, address, live, workers, deadline=None, bf16=None, fill=False
 ) -> dict[str, dict]:
     if Path(study.source).resolve() != (out / "study.toml").resolve():
         shutil.copyfile(study.source, out / "study.toml")
@@ -207,10 +223,20 @@ def _run_locked(
         study, out, needed=needed, state=state, check=lambda ready: check_data(cells, ready)
     )
     if deadline is not None:  # a cell that turns out too slow stops at a checkpoint
-        jobs = [replace(j, train_by=deadline - sweep_estimate(state.cells, j.cell)) for j in jobs]
+        jobs = [
+            replace(
+                j,
+                deadline=deadline,
+                sweep_s=sweep_estimate(state.cells, j.cell),
+                step_s=step_estimate(state.cells, j.cell, j.config["steps"]),
+                fill=fill,
+            )
+            for j in jobs
+        ]
     if executor == "local":
         fits = None if deadline is None else time_limit_fits(out, state, deadline)
-        local_executor(jobs, study.threads_per_cell, on_event, workers, fits)
+        advances = time_limit_advances(out, state, deadline) if fill else None
+        local_executor(jobs, study.threads_per_cell, on_event, workers, fits, advances)
     elif executor == "ray":
         ray_executor(jobs, study.threads_per_cell, on_event, address)
     else:
@@ -237,6 +263,31 @@ def time_limit_fits(out: Path, state: StateFile, deadline: float, clock=time.tim
         return clock() + s * todays_pace(out, state.cells) <= deadline
 
     return fits
+
+
+def time_limit_advances(out: Path, state: StateFile, deadline: float, clock=time.time):
+    """advances(job): whether the job's cell, started now, is expected to reach its next
+    checkpoint by `deadline` (`--fill`, for a worker that no cell fits: it trains to its last
+    checkpoint before the limit and resumes on a later run). Its seconds per step are its
+    `cell_estimates` seconds over its steps still to train (sweeps included: an over- rather
+    than an underestimate), at `todays_pace`; a cell with none goes by the longest expected."""
+
+    def advances(job: Job) -> bool:
+        trained = trained_steps(out, state.cells)
+        each = cell_estimates(out, state.cells, trained)
+        s = each.get(job.cell)
+        if s is None:
+            known = [v for v in each.values() if v is not None]
+            if not known:
+                return True
+            s = max(known)
+        steps, every = job.config["steps"], job.config["checkpoint_every"]
+        done = min(trained.get(job.cell, 0), steps - 1)
+        to_next = min(every - done % every, steps - done)
+        per_step = s / (steps - done)
+        return clock() + per_step * to_next * todays_pace(out, state.cells) <= deadline
+
+    return advances
 
 
 def order_jobs(jobs: list[Job], on_event: Callable) -> list[Job]:

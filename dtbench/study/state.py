@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import statistics
 from pathlib import Path
 from typing import Any
 
@@ -165,8 +166,6 @@ def cell_estimates(
     much slower its env ran the configurations done in both (`_env_ratio`); less the part of
     a started cell's training already done (`trained`, as `trained_steps` gives it); None
     for a cell with no done cell of its configuration to go by."""
-    import statistics
-
     trained = trained_steps(out, cells) if trained is None else trained
     cost: dict[tuple[str, str], list[float]] = {}  # (env, config) -> each done cell's seconds
     for name, c in cells.items():
@@ -207,8 +206,6 @@ def todays_pace(out: Path, cells: dict[str, dict], window: int = 1000) -> float:
     A cell counts once its rows span half the window; 1 where none does. The same machine
     kind can run a quarter slower on a busy day than when its done cells ran, and a time
     limit that goes by their seconds alone starts cells that overrun it."""
-    import statistics
-
     from dtbench.train.rundir import read_metrics
 
     train: dict[tuple[str, str], list[float]] = {}
@@ -238,20 +235,31 @@ def todays_pace(out: Path, cells: dict[str, dict], window: int = 1000) -> float:
 def sweep_estimate(cells: dict[str, dict], name: str) -> float:
     """The median sweep seconds of the done cells of `name`'s configuration in its env (0
     where none is): what a time limit keeps back from a cell's training for its sweeps."""
-    import statistics
-
-    xs = [
-        c["sweep_s"]
-        for n, c in cells.items()
-        if c.get("status") == "done" and "sweep_s" in c and name_parts(n) == name_parts(name)
-    ]
+    xs = _twins(cells, name, "sweep_s")
     return statistics.median(xs) if xs else 0.0
+
+
+def step_estimate(cells: dict[str, dict], name: str, steps: int) -> float | None:
+    """The median training seconds per step of the done cells of `name`'s configuration in
+    its env (None where none is), each trained for `steps`: the pace a session's own is
+    measured against, to scale its sweeps' expected seconds."""
+    xs = _twins(cells, name, "train_s")
+    return statistics.median(xs) / steps if xs and steps else None
+
+
+def _twins(cells: dict[str, dict], name: str, key: str) -> list[float]:
+    """`key` of each done cell of `name`'s configuration in its env (the cell name less seed)."""
+    return [
+        c[key]
+        for n, c in cells.items()
+        if c.get("status") == "done"
+        and c.get(key) is not None
+        and name_parts(n) == name_parts(name)
+    ]
 
 
 def _elsewhere(cost: dict, env: str, config: str) -> float | None:
     """The median seconds of the configuration's done cells in the envs other than `env`."""
-    import statistics
-
     xs = [s for (e, c), v in cost.items() if c == config and e != env for s in v]
     return statistics.median(xs) if xs else None
 
@@ -261,8 +269,6 @@ def _env_ratio(cost: dict, env: str) -> float:
     envs: the median, over the configurations done in both, of the ratio of their medians
     (1 where none is): an env made on a slower kind of machine, or with longer episodes,
     costs a configuration it has not yet run as much more as it costs the ones it has."""
-    import statistics
-
     ratios = []
     for e, config in cost:
         other = _elsewhere(cost, env, config) if e == env else None
