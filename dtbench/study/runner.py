@@ -253,13 +253,9 @@ def time_limit_fits(out: Path, state: StateFile, deadline: float, clock=time.tim
     seconds are scaled by `todays_pace`: the cells running now, against their done twins."""
 
     def fits(job: Job) -> bool:
-        each = cell_estimates(out, state.cells)
-        s = each.get(job.cell)
+        s = _expected_s(cell_estimates(out, state.cells), job.cell)
         if s is None:
-            known = [v for v in each.values() if v is not None]
-            if not known:
-                return True
-            s = max(known)
+            return True
         return clock() + s * todays_pace(out, state.cells) <= deadline
 
     return fits
@@ -274,13 +270,9 @@ def time_limit_advances(out: Path, state: StateFile, deadline: float, clock=time
 
     def advances(job: Job) -> bool:
         trained = trained_steps(out, state.cells)
-        each = cell_estimates(out, state.cells, trained)
-        s = each.get(job.cell)
+        s = _expected_s(cell_estimates(out, state.cells, trained), job.cell)
         if s is None:
-            known = [v for v in each.values() if v is not None]
-            if not known:
-                return True
-            s = max(known)
+            return True
         steps, every = job.config["steps"], job.config["checkpoint_every"]
         done = min(trained.get(job.cell, 0), steps - 1)
         to_next = min(every - done % every, steps - done)
@@ -288,6 +280,16 @@ def time_limit_advances(out: Path, state: StateFile, deadline: float, clock=time
         return clock() + per_step * to_next * todays_pace(out, state.cells) <= deadline
 
     return advances
+
+
+def _expected_s(each: dict[str, float | None], name: str) -> float | None:
+    """A cell's expected seconds for a time limit: its `cell_estimates` seconds; with no done
+    cell of its configuration, the longest expected cell's; None when no cell has one (its
+    cost cannot be known, so it starts)."""
+    s = each.get(name)
+    if s is None:
+        s = max((v for v in each.values() if v is not None), default=None)
+    return s
 
 
 def order_jobs(jobs: list[Job], on_event: Callable) -> list[Job]:
