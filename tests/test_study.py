@@ -1181,6 +1181,25 @@ def test_a_study_says_which_cells_its_time_limit_stopped_and_resumes_them(
     assert not any("stopped_at" in c for c in state.values())
 
 
+def test_with_fill_a_begun_cell_that_advances_goes_before_a_new_one_that_fits(tmp_path):
+    from types import SimpleNamespace
+
+    from dtbench.study.runner import begun_first
+
+    begun, new = tmp_path / "begun", tmp_path / "new"
+    begun.mkdir()
+    (begun / "run.json").write_text("{}")
+    pick = begun_first(fits=lambda job: job.fits, advances=lambda job: job.advances)
+
+    def job(run, fits, advances):
+        return SimpleNamespace(run=str(run), fits=fits, advances=advances)
+
+    assert pick(job(begun, False, True))  # begun, gets to a checkpoint: before new cells
+    assert not pick(job(begun, False, False))  # no checkpoint in the time left
+    assert not pick(job(new, False, True))  # a new cell only where it finishes
+    assert pick(job(new, True, False)) and pick(job(begun, True, False))
+
+
 def test_fill_without_a_time_limit_is_a_one_line_error(cli, tmp_path):
     out = tmp_path / "out"
     r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1, "--fill")

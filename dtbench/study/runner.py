@@ -236,6 +236,8 @@ def _run_locked(
     if executor == "local":
         fits = None if deadline is None else time_limit_fits(out, state, deadline)
         advances = time_limit_advances(out, state, deadline) if fill else None
+        if advances is not None:
+            fits = begun_first(fits, advances)
         local_executor(jobs, study.threads_per_cell, on_event, workers, fits, advances)
     elif executor == "ray":
         ray_executor(jobs, study.threads_per_cell, on_event, address)
@@ -280,6 +282,14 @@ def time_limit_advances(out: Path, state: StateFile, deadline: float, clock=time
         return clock() + per_step * to_next * todays_pace(out, state.cells) <= deadline
 
     return advances
+
+
+def begun_first(fits: Callable[[Job], bool], advances: Callable[[Job], bool]):
+    """With `--fill`, what may start as a cell that fits: a cell begun before (its run folder
+    holds a run.json; `order_jobs` puts these first) that gets to a checkpoint in time, or
+    any cell that finishes in time. Work begun is finished before new work starts, so that
+    a cell longer than any session goes on in every session, not only at their ends."""
+    return lambda job: ((Path(job.run) / "run.json").is_file() and advances(job)) or fits(job)
 
 
 def _expected_s(each: dict[str, float | None], name: str) -> float | None:
