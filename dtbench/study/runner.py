@@ -265,8 +265,9 @@ def time_limit_fits(out: Path, state: StateFile, deadline: float, clock=time.tim
 
 def time_limit_advances(out: Path, state: StateFile, deadline: float, clock=time.time):
     """advances(job): whether the job's cell, started now, is expected to reach its next
-    checkpoint by `deadline` (`--fill`, for a worker that no cell fits: it trains to its last
-    checkpoint before the limit and resumes on a later run). Its seconds per step are its
+    checkpoint by `deadline` (`--fill`: a begun cell, first, and a worker that no cell fits;
+    it trains to its last checkpoint before the limit and resumes on a later run; see
+    `begun_first`). Its seconds per step are its
     `cell_estimates` seconds over its steps still to train (sweeps included: an over- rather
     than an underestimate), at `todays_pace`; a cell with none goes by the longest expected."""
 
