@@ -769,7 +769,10 @@ def test_a_study_refuses_data_collected_again_that_differ_from_its_cells(cli, tm
         mp.setattr(levels, "build_dataset", lambda *a, seed, **kw: collect(*a, seed=1, **kw))
         r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1)
     assert r.code == 2 and "is not the hopper-random data" in r.err, r.err
-    assert json.loads((out / "study.json").read_text())["datasets"] == record
+    after = json.loads((out / "study.json").read_text())["datasets"]
+    refused = after["hopper-random"].pop("refused_on")  # the refusals, under this machine
+    assert record["hopper-random"].pop("refused_on") == refused and len(refused) == 1
+    assert after == record
     # the study's own data again (a machine of the kind that made its cells): it goes on
     data.unlink()
     r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1)
@@ -813,6 +816,96 @@ def test_data_of_another_machine_are_refused_before_the_next_collection(cli, tmp
     assert random.read_bytes() == before
     r = cli("study", toml, "--out", out, "--dataset", "hopper-expert")
     assert r.code == 2 and "--dataset hopper-expert: not in study" in r.err
+
+
+def _refused_random(cli, tmp_path):
+    """A two-level study with one cell left on each level, whose hopper-random data, found
+    again, are not its cells' (other trajectories under the study's seed and size)."""
+    import h5py
+
+    from dtbench.behavior.levels import build_dataset
+    from dtbench.data.format import save
+    from dtbench.envs import get_env
+
+    toml = tmp_path / "two.toml"
+    toml.write_text(tiny(tmp_path).read_text().replace('["random"]', '["random", "medium"]'))
+    out = tmp_path / "out"
+    assert cli("study", toml, "--out", out, "--workers", 1).code == 0
+    for level in ("random", "medium"):
+        shutil.rmtree(out / "runs" / f"hopper-{level}__ddt__seed0")
+    random = out / "datasets" / "hopper-random.hdf5"
+    save(build_dataset(get_env("hopper"), "random", 2000, seed=1), random)
+    with h5py.File(random, "r+") as f:
+        f.attrs["seed"] = 0
+    return toml, out, random
+
+
+def test_skip_refused_runs_the_levels_whose_data_match_and_remembers_the_others(cli, tmp_path):
+    """`--skip-refused`: the refused level's cells stay pending, named, and the rest run (exit
+    0); the refusal is kept in study.json under this kind of machine, so that the next run of
+    that kind skips the level without collecting it, while a run without the flag collects
+    and checks again (exit 2)."""
+    import dtbench.behavior.levels as levels
+    from dtbench.data.format import load
+    from dtbench.study.consistency import machine_kind
+    from dtbench.train.rundir import content_fingerprint
+
+    toml, out, random = _refused_random(cli, tmp_path)
+    before = random.read_bytes()
+    r = cli("study", toml, "--out", out, "--workers", 1, "--skip-refused")
+    assert r.code == 0, r.err
+    assert "skipped hopper-random: " in r.err and "is not the hopper-random data" in r.err
+    assert "--skip-refused: 1 cells skipped" in r.err and "3/4 cells done" in r.err
+    doc = json.loads((out / "study.json").read_text())
+    cells = doc["cells"]
+    assert cells["hopper-medium__ddt__seed0"]["status"] == "done"
+    assert cells["hopper-random__ddt__seed0"]["status"] == "pending"
+    assert "other data here" in cells["hopper-random__ddt__seed0"]["skipped"]
+    assert not (out / "runs" / "hopper-random__ddt__seed0").exists()
+    assert random.read_bytes() == before
+    refused = doc["datasets"]["hopper-random"]["refused_on"]
+    assert refused == {machine_kind(): content_fingerprint(load(random))}
+    assert "transitions" in doc["datasets"]["hopper-random"]  # its cells' collection kept
+    r = cli("study", toml, "--out", out, "--status")
+    assert f"dataset hopper-random: collected on {machine_kind()} as" in r.out, r.out
+    # a fresh machine of this kind: skipped at once, nothing collected
+    random.unlink()
+
+    def no_collection(*a, **kw):
+        raise AssertionError("collected a dataset refused before on this kind of machine")
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(levels, "build_dataset", no_collection)
+        r = cli("study", toml, "--out", out, "--workers", 1, "--skip-refused")
+    assert r.code == 0 and "was refused before" in r.err, r.err
+    assert not random.exists()
+    # without the flag the study collects and checks (its own data here now) and goes on
+    r = cli("study", toml, "--out", out, "--workers", 1)
+    assert r.code == 0, r.err
+    cells = json.loads((out / "study.json").read_text())["cells"]
+    assert cells["hopper-random__ddt__seed0"]["status"] == "done"
+    assert "skipped" not in cells["hopper-random__ddt__seed0"]
+
+
+def test_skip_refused_passes_over_an_env_at_another_precision(cli, tmp_path):
+    """An env whose done cells trained in another precision than this machine gives: with
+    `--skip-refused` its cells stay pending, named, nothing trained, exit 0; without, exit 2
+    with the flag named in the error."""
+    out = tmp_path / "out"
+    assert cli("study", tiny(tmp_path), "--out", out, "--workers", 1).code == 0
+    dt, ddt = out / "runs" / "hopper-random__dt__seed0", out / "runs" / "hopper-random__ddt__seed0"
+    meta = json.loads((dt / "run.json").read_text())
+    (dt / "run.json").write_text(json.dumps({**meta, "precision": _other(meta["precision"])}))
+    shutil.rmtree(ddt)
+    r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1)
+    assert r.code == 2 and "--skip-refused runs what this machine can" in r.err, r.err
+    r = cli("study", tiny(tmp_path), "--out", out, "--workers", 1, "--skip-refused")
+    assert r.code == 0, r.err
+    other = _other(meta["precision"])
+    assert f"skipped hopper: 1 hopper cells of this study trained in {other}" in r.err, r.err
+    assert "1/2 cells done" in r.err and not ddt.exists()
+    cell = json.loads((out / "study.json").read_text())["cells"][ddt.name]
+    assert cell["status"] == "pending" and "another precision" in cell["skipped"]
 
 
 # --- --time-limit: start only the cells that fit -------------------------------------

@@ -51,6 +51,13 @@ def _cells_table(cells: dict[str, dict]):
     return table
 
 
+def _note(message: str) -> None:
+    """A study's one-line note (a skipped env or dataset), timestamped on stderr."""
+    from dtbench.provenance import utc_now
+
+    err.print(f"{utc_now()} {message}", soft_wrap=True)
+
+
 def _cell_logger():
     """A study's `live` callback for a non-terminal stderr: a timestamped line per cell
     that reaches done or failed."""
@@ -133,6 +140,14 @@ def study(
         "auto (an env made in bf16 going on where auto means fp32; the study still refuses a "
         "second precision in one env)",
     ),
+    skip_refused: bool = typer.Option(
+        False,
+        "--skip-refused",
+        help="run what this machine can add and skip the rest: an env whose cells would train "
+        "here in another precision than its done cells, a dataset whose collection here is not "
+        "its cells' data (recorded, so that this kind of machine skips it next time without "
+        "collecting); each is named on stderr and its cells stay pending",
+    ),
     report: bool = typer.Option(
         True,
         "--report/--no-report",
@@ -171,10 +186,14 @@ def study(
         (out if out.is_terminal else Console(width=240)).print(_cells_table(st["cells"]))
         counts = ", ".join(f"{v} {k}" for k, v in sorted(st["counts"].items()))
         lines = [f"{st['name']} in {target}: {counts}"]
-        lines += [
-            f"dataset {key}: {d['transitions']:,} transitions, collected in {d['collect_s']:.0f} s"
-            for key, d in st["datasets"].items()
-        ]
+        for key, d in st["datasets"].items():
+            if "transitions" in d:
+                lines.append(
+                    f"dataset {key}: {d['transitions']:,} transitions, collected in "
+                    f"{d['collect_s']:.0f} s"
+                )
+            for kind, fp in d.get("refused_on", {}).items():  # --skip-refused skips these
+                lines.append(f"dataset {key}: collected on {kind} as {fp[:20]}…, refused")
         for env, m in st["made_on"].items():  # one kind of machine per env (docs/studies.md)
             precs = ", ".join(f"{p} ({n})" for p, n in m["precision"].items())
             cpus = ", ".join(f"{c} ({n})" for c, n in m["cpu"].items())
@@ -228,6 +247,8 @@ def study(
                 report=report,
                 bf16=bf16,
                 fill=fill,
+                skip_refused=skip_refused,
+                note=_note,
             )
     else:  # a log file: one line per cell that finishes or fails, as it happens
         cells = run_study(
@@ -243,13 +264,22 @@ def study(
             report=report,
             bf16=bf16,
             fill=fill,
+            skip_refused=skip_refused,
+            note=_note,
         )
     # written under the study's lock by run_study; none when no cell has finished
     rep = target / "report" if report and (target / "report" / "report.md").is_file() else None
     # with a time limit, the cells it did not start stay pending: not failures
-    held = [k for k in chosen if deadline is not None and cells[k].get("status") == "pending"]
+    skipped = [k for k in chosen if cells[k].get("skipped")]
+    held = [
+        k
+        for k in chosen
+        if deadline is not None and cells[k].get("status") == "pending" and k not in skipped
+    ]
     failed = [
-        k for k, c in cells.items() if k in chosen and c.get("status") != "done" and k not in held
+        k
+        for k, c in cells.items()
+        if k in chosen and c.get("status") != "done" and k not in held and k not in skipped
     ]
     if rep is not None:
         err.print(f"report: {rep / 'report.md'}")
@@ -258,12 +288,23 @@ def study(
         err.print(
             f"time limit {time_limit}: {len(held) - stopped} cells not started"
             + (f", {stopped} stopped at a checkpoint" if stopped else "")
-            + " (none would finish in the time left); run the study again to go on"
+            + (
+                " (none would finish in the time left; --fill: nor reach a checkpoint)"
+                if fill
+                else " (none would finish in the time left)"
+            )
+            + "; run the study again to go on"
+        )
+    if skipped:
+        err.print(
+            f"--skip-refused: {len(skipped)} cells skipped, which this machine cannot make "
+            "(above); they stay pending for a machine of their kind"
         )
     for k in failed:
         err.print(f"[red]failed[/] {k}: {cells[k].get('error')}")
     done = sum(c.get("status") == "done" for c in cells.values())
     n = len(chosen)
-    err.print(f"{n - len(failed) - len(held)}/{n} cells done ({done}/{len(cells)} in the study)")
+    n_done = n - len(failed) - len(held) - len(skipped)
+    err.print(f"{n_done}/{n} cells done ({done}/{len(cells)} in the study)")
     if failed:
         raise typer.Exit(1)

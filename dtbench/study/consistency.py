@@ -66,62 +66,86 @@ def precision_here(job: Job) -> str:
     return precision_name(use_bf16(job.bf16_setting, pick_device(job.config["device"])))
 
 
-def check_precision(cells: list[Job], todo: list[Job]) -> None:
-    """Every cell of one env and bf16 setting trains in one precision: a cell left to train or
-    sweep here must match what that env's cells with a run (any of `cells`) trained in."""
+def precision_refusals(cells: list[Job], todo: list[Job]) -> dict[str, str]:
+    """Every cell of one env and bf16 setting trains in one precision: per env, the one-line
+    refusal of the cells left to train or sweep here (`todo`) that would not train in what
+    that env's cells with a run (any of `cells`) trained in; {} where all match."""
     made: dict[tuple, dict[str, list[str]]] = defaultdict(lambda: defaultdict(list))
     for job in cells:
         meta = _meta(job)
         for prec in run_precisions(job.run, meta) if meta else []:
             made[job.env, job.config["bf16"]][prec].append(job.cell)
-    refused = []  # (job, precision here, {precision: cells}) of each cell that disagrees
+    refused: dict[str, str] = {}
     for job in todo:
         here, before = precision_here(job), made.get((job.env, job.config["bf16"]), {})
         other = {p: c for p, c in before.items() if p != here}
-        if other:
-            refused.append((job, here, other))
-    if refused:
-        from dtbench.provenance import machine
+        if other and job.env not in refused:
+            from dtbench.provenance import machine
 
-        job, here, other = refused[0]
-        prec, names = next(iter(other.items()))
-        fine = list(dict.fromkeys(j.env for j in todo if j.env not in {r[0].env for r in refused}))
+            prec, names = next(iter(other.items()))
+            refused[job.env] = (
+                f"{len(set(names))} {job.env} cells of this study trained in {prec} (e.g. "
+                f"{names[0]}); on this machine ({machine()['cpu']}) {job.cell} would train in "
+                f'{here} (bf16 = "{job.bf16_setting}")'
+            )
+    return refused
+
+
+def check_precision(cells: list[Job], todo: list[Job]) -> None:
+    """`precision_refusals` as an error: the first refusal, with the envs that may go on here."""
+    refused = precision_refusals(cells, todo)
+    if refused:
+        env, why = next(iter(refused.items()))
+        fine = list(dict.fromkeys(j.env for j in todo if j.env not in refused))
         raise UserError(
-            f"{len(set(names))} {job.env} cells of this study trained in {prec} (e.g. "
-            f"{names[0]}); on this machine ({machine()['cpu']}) {job.cell} would train in "
-            f'{here} (bf16 = "{job.bf16_setting}"): finish {job.env} on the kind of '
-            "machine that made its cells"
+            f"{why}: finish {env} on the kind of machine that made its cells"
             + (f" (here: --env {' --env '.join(fine)})" if fine else "")
-            + ", or start a new study directory"
+            + ", or start a new study directory (--skip-refused runs what this machine can)"
         )
 
 
-def check_data(cells: list[Job], datasets: dict[str, Path]) -> None:
-    """Every cell of one level trains on one dataset: each dataset the study has just found
-    or collected (key → file) must be the one the cells with a run trained on."""
+def data_refusal(cells: list[Job], key: str, path: Path) -> tuple[str, str] | None:
+    """Every cell of one level trains on one dataset: None where the dataset the study has
+    just found or collected for `key` is the one the cells with a run trained on (or no cell
+    has a run yet); else (a one-line refusal, the dataset's content fingerprint)."""
     from dtbench.data.format import load
     from dtbench.train.rundir import content_fingerprint, same_dataset
 
-    made: dict[str, dict[str, list[str]]] = defaultdict(lambda: defaultdict(list))
+    made: dict[str, list[str]] = defaultdict(list)
     for job in cells:
         meta = _meta(job)
-        if meta and Path(job.dataset).stem in datasets:
-            made[Path(job.dataset).stem][meta["dataset"]["fingerprint"]].append(job.cell)
-    for key, path in datasets.items():
-        if not made.get(key):
-            continue
-        data = load(path)
-        here = content_fingerprint(data)
-        other = {fp: c for fp, c in made[key].items() if not same_dataset(fp, path, data)}
-        if other:
-            fp, names = next(iter(other.items()))
-            raise UserError(
-                f"{path} ({here[:20]}…) is not the {key} data {len(set(names))} cells of this "
-                f"study trained on ({fp[:20]}…, e.g. {names[0]}): a collection is bit-exact "
-                "only on the same kind of machine; finish the study on the kind that made its "
-                "cells (here, only the levels whose data match: --dataset ENV-LEVEL), or start "
-                "a new study directory"
-            )
+        if meta and Path(job.dataset).stem == key:
+            made[meta["dataset"]["fingerprint"]].append(job.cell)
+    if not made:
+        return None
+    data = load(path)
+    here = content_fingerprint(data)
+    other = {fp: c for fp, c in made.items() if not same_dataset(fp, path, data)}
+    if not other:
+        return None
+    fp, names = next(iter(other.items()))
+    why = (
+        f"{path} ({here[:20]}…) is not the {key} data {len(set(names))} cells of this "
+        f"study trained on ({fp[:20]}…, e.g. {names[0]}): a collection is bit-exact "
+        "only on the same kind of machine"
+    )
+    return why, here
+
+
+def data_error(why: str) -> UserError:
+    """A `data_refusal` as the error a study stops with."""
+    return UserError(
+        f"{why}; finish the study on the kind that made its cells (here, only the levels "
+        "whose data match: --dataset ENV-LEVEL, or --skip-refused), or start a new study "
+        "directory"
+    )
+
+
+def machine_kind() -> str:
+    """This machine as `cpu_label` names a run's: the kind a refusal is recorded under."""
+    from dtbench.provenance import machine
+
+    return cpu_label({"machine": machine()})
 
 
 def cpu_label(meta: dict, missing: str = "not recorded") -> str:

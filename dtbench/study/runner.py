@@ -22,7 +22,13 @@ from pathlib import Path
 from dtbench.errors import UserError
 from dtbench.provenance import utc_now
 from dtbench.study.cells import Job, cell_job, finished_cell, needs_dataset
-from dtbench.study.consistency import check_data, check_precision
+from dtbench.study.consistency import (
+    check_precision,
+    data_error,
+    data_refusal,
+    machine_kind,
+    precision_refusals,
+)
 from dtbench.study.executors import local_executor, ray_executor
 from dtbench.study.spec import Cell, Study
 from dtbench.study.state import (
@@ -46,13 +52,14 @@ def prepare_datasets(
     progress=None,
     needed: set[str] | None = None,
     state=None,
-    check: Callable[[dict[str, Path]], None] | None = None,
+    check: Callable[[str, Path], bool] | None = None,
 ) -> dict[str, Path]:
     """Collect each (env, level) dataset once; reuse a valid file made with the same seed
     and size. `needed` limits it to those datasets (ENV-LEVEL: the ones a cell still has to
     train on); `state` records each collection's wall time once `check` has passed it;
-    `check` sees each dataset as soon as it is ready ({key: path}), so that data another
-    kind of machine made is refused after one collection, not after all of them."""
+    `check(key, path)` sees each dataset as soon as it is ready, so that data another kind
+    of machine made is refused after one collection, not after all of them (it raises, or
+    returns False for a dataset the study goes on without)."""
     from dtbench.behavior.levels import build_dataset
     from dtbench.data.format import load, save
     from dtbench.envs import get_env
@@ -97,9 +104,8 @@ def prepare_datasets(
         if level == "medium":
             mediums[env_name] = t
         paths[f"{env_name}-{level}"] = path
-        if check is not None:
-            check({f"{env_name}-{level}": path})
-        if record is not None and state is not None:  # a refused collection is not the study's
+        accepted = check is None or check(f"{env_name}-{level}", path)
+        if accepted and record is not None and state is not None:  # not a refused one
             state.dataset(f"{env_name}-{level}", **record)
     return paths
 
@@ -153,6 +159,8 @@ def run_study(
     datasets: list[str] | None = None,
     bf16: str | None = None,
     fill: bool = False,
+    skip_refused: bool = False,
+    note: Callable[[str], None] | None = None,
 ) -> dict[str, dict]:
     """The study's cells (those of `envs` and `datasets` only, when given: `select_cells`);
     returns every cell's state.
@@ -167,7 +175,11 @@ def run_study(
     bf16 hardware, on emulated bf16 matmuls: dtbench.device.bf16_kernels), still one
     precision per env. With `report`, the study's report is written to out/report at the
     end, still under the lock, so that no other study process writes cells while the report
-    reads them."""
+    reads them. With `skip_refused`, an env whose cells this machine would train in another
+    precision, and a dataset whose collection here is not its cells' (or was refused before
+    on this kind of machine: study.json's "refused_on"), are skipped, each told to `note`,
+    and the rest run; without it the first such stops the study (`check_precision`,
+    `data_error`)."""
     out = Path(out)
     chosen = select_cells(study, envs, datasets)
     if workers is not None and workers < 1:
@@ -182,8 +194,9 @@ def run_study(
     lock = lock_study(out)  # another study on this directory is refused
     try:
         cells = _run_locked(
-            study, out, chosen, executor, address, live, workers, deadline, bf16, fill
-        )
+            study, out, chosen, executor, address, live, workers, deadline, bf16, fill,
+            skip_refused, note,
+        )  # fmt: skip
         if report:
             write_study_report(study, out)
         return cells
@@ -192,8 +205,9 @@ def run_study(
 
 
 def _run_locked(
-    study, out, chosen, executor, address, live, workers, deadline=None, bf16=None, fill=False
-) -> dict[str, dict]:
+    study, out, chosen, executor, address, live, workers, deadline=None, bf16=None, fill=False,
+    skip_refused=False, note=None,
+) -> dict[str, dict]:  # fmt: skip
     if Path(study.source).resolve() != (out / "study.toml").resolve():
         shutil.copyfile(study.source, out / "study.toml")
     state = StateFile(out, study, now={c.name for c in chosen})
@@ -215,13 +229,7 @@ def _run_locked(
     cells, jobs = jobs, order_jobs(jobs, lambda name, info: state.update(name, **info))
     if live is not None:
         live(state.cells)  # the cells found done, at once
-    check_precision(cells, jobs)  # before any dataset is collected
-    # only the datasets that cells still train on: a finished study, a published one
-    # (results without datasets), or one that lacks only sweeps collects nothing
-    needed = {Path(j.dataset).stem for j in jobs if needs_dataset(j)}
-    prepare_datasets(
-        study, out, needed=needed, state=state, check=lambda ready: check_data(cells, ready)
-    )
+    jobs = _admitted(study, out, state, cells, jobs, skip_refused, note or (lambda m: None))
     if deadline is not None:  # a cell that turns out too slow stops at a checkpoint
         jobs = [
             replace(
@@ -244,6 +252,54 @@ def _run_locked(
     else:
         raise UserError(f"unknown executor '{executor}': local or ray")
     return state.cells
+
+
+def _admitted(study, out, state, cells, jobs, skip, note) -> list[Job]:
+    """Check precision (before any collection) and then each dataset as it is collected:
+    without `skip` the first refusal stops the study; with it the refused env's or dataset's
+    jobs are dropped (a job left only a sweep needs no dataset), told to `note` and marked
+    in study.json ("skipped", until the next run) to stay pending. A refused
+    collection is recorded in study.json under its kind of machine, so that a later run of
+    that kind skips it without collecting it again."""
+    refused = precision_refusals(cells, jobs)
+    if refused and not skip:
+        check_precision(cells, jobs)
+    for env, why in refused.items():
+        note(f"skipped {env}: {why}")
+    for j in jobs:
+        if j.env in refused:
+            state.update(j.cell, skipped=f"{j.env}: another precision here")
+    jobs = [j for j in jobs if j.env not in refused]
+    # only the datasets that cells still train on: a finished study, a published one
+    # (results without datasets), or one that lacks only sweeps collects nothing
+    needed = {Path(j.dataset).stem for j in jobs if needs_dataset(j)}
+    kind, skipped = machine_kind(), set()
+    for key in sorted(needed) if skip else []:
+        before = state.datasets.get(key, {}).get("refused_on", {}).get(kind)
+        if before:
+            why = f"refused before ({before[:20]}…, not its cells' data)"
+            note(f"skipped {key}: its collection on this kind of machine ({kind}) was {why}")
+            skipped.add(key)
+
+    def check(key: str, path: Path) -> bool:
+        why = data_refusal(cells, key, path)
+        if why is None:
+            return True
+        state.refused(key, kind, why[1])
+        if not skip:
+            raise data_error(why[0])
+        note(f"skipped {key}: {why[0]}")
+        skipped.add(key)
+        return False
+
+    prepare_datasets(study, out, needed=needed - skipped, state=state, check=check)
+    kept = []
+    for j in jobs:
+        if needs_dataset(j) and Path(j.dataset).stem in skipped:
+            state.update(j.cell, skipped=f"{Path(j.dataset).stem}: other data here")
+        else:
+            kept.append(j)
+    return kept
 
 
 def time_limit_fits(out: Path, state: StateFile, deadline: float, clock=time.time):

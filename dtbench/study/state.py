@@ -29,8 +29,11 @@ class StateFile:
         self.cells: dict[str, dict] = {}
         for c in study.cells:
             # a cell an earlier run's time limit stopped ("stopped_at") is pending like any:
-            # its pace was that run's, not this one's (`todays_pace`)
-            before = {k: v for k, v in old.get(c.name, {}).items() if k != "stopped_at"}
+            # its pace was that run's, not this one's (`todays_pace`); one an earlier run
+            # skipped ("skipped": --skip-refused) is for this run to check again
+            before = {
+                k: v for k, v in old.get(c.name, {}).items() if k not in ("stopped_at", "skipped")
+            }
             if now is None or c.name in now or before.get("status") in STALE:
                 before = {k: v for k, v in before.items() if k != "status"}
             self.cells[c.name] = {"status": "pending", **before}
@@ -42,7 +45,14 @@ class StateFile:
         self.write()
 
     def dataset(self, key: str, **kw) -> None:
-        self.datasets[key] = kw
+        """The collection the study's cells train on (its refusals elsewhere kept)."""
+        refused = self.datasets.get(key, {}).get("refused_on")
+        self.datasets[key] = {**kw, **({"refused_on": refused} if refused else {})}
+        self.write()
+
+    def refused(self, key: str, kind: str, fingerprint: str) -> None:
+        """A collection of `key` on `kind` of machine that is not the cells' data."""
+        self.datasets.setdefault(key, {}).setdefault("refused_on", {})[kind] = fingerprint
         self.write()
 
     def write(self) -> None:
