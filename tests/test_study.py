@@ -1101,6 +1101,64 @@ def test_a_time_limit_goes_by_how_fast_the_running_cells_train_today(tmp_path):
     assert not time_limit_fits(tmp_path, state, now + 40, clock=lambda: now)(bc)
 
 
+def test_a_run_starts_at_the_pace_its_kind_of_machine_had_in_its_done_cells(tmp_path, monkeypatch):
+    """Before any of its cells has trained long enough to measure today's pace, a run goes by
+    how fast this kind of machine, in this mode, trained its done cells against their twins
+    made otherwise (another CPU, or bf16 on emulated matmuls): a slow kind does not start a
+    cell that fits only at pace 1; a kind not seen before goes by 1; today's pace, once
+    measured, overrides it."""
+    from types import SimpleNamespace
+
+    import dtbench.study.runner as runner
+    from dtbench.study.state import kind_paces
+
+    emulated = "bf16 autocast (emulated bf16 matmuls)"
+    made = {  # cell: (train_s, CPU, bf16_kernels)
+        "hopper-medium__dt__seed0": (100.0, "Xeon", "native"),
+        "hopper-medium__dt__seed1": (100.0, "Xeon", "native"),
+        "hopper-medium__dt__seed2": (300.0, "EPYC", "native"),
+        "hopper-medium__dt__seed3": (900.0, "EPYC", "emulated"),
+        "walker2d-medium__dt__seed0": (50.0, "EPYC", "native"),  # no twin made otherwise
+    }
+    cells = {}
+    for name, (train_s, cpu, kernels) in made.items():
+        run = tmp_path / "runs" / name
+        run.mkdir(parents=True)
+        meta = {"precision": "bf16 autocast", "bf16_kernels": kernels, "machine": {"cpu": cpu}}
+        (run / "run.json").write_text(json.dumps({**meta, "config": {"steps": 100}}))
+        cells[name] = {"status": "done", "train_s": train_s, "sweep_s": 0.0}
+    assert kind_paces(tmp_path, cells, "EPYC") == pytest.approx(
+        {"bf16 autocast": 3.0, emulated: 9.0}  # 300 and 900 s against 100, 100 and the other
+    )
+    assert kind_paces(tmp_path, cells, "Xeon") == {"bf16 autocast": pytest.approx(100 / 600)}
+    assert kind_paces(tmp_path, cells, "Graviton") == {}
+    cells["hopper-medium__dt__seed4"] = {"status": "pending"}  # 200 s at the done cells' median
+    job = SimpleNamespace(
+        cell="hopper-medium__dt__seed4", config={"steps": 100, "checkpoint_every": 50}
+    )
+    state, now = SimpleNamespace(cells=cells), 1000.0
+    monkeypatch.setattr(runner, "mode_here", lambda job: "bf16 autocast")
+
+    def fits(kind, seconds):
+        return runner.time_limit_fits(tmp_path, state, now + seconds, lambda: now, kind)(job)
+
+    def advances(kind, seconds):
+        return runner.time_limit_advances(tmp_path, state, now + seconds, lambda: now, kind)(job)
+
+    assert fits("Graviton", 250) and not fits("EPYC", 250) and fits("EPYC", 650)
+    assert advances("Graviton", 150) and not advances("EPYC", 150) and advances("EPYC", 350)
+    monkeypatch.setattr(runner, "mode_here", lambda job: emulated)
+    assert not fits("EPYC", 650) and fits("EPYC", 1850)
+    # a cell trained today at its done twins' pace (0.2 s/step): today's 1 before the kind's
+    cells["hopper-medium__dt__seed5"] = {"status": "running"}
+    run = tmp_path / "runs" / "hopper-medium__dt__seed5"
+    run.mkdir()
+    (run / "run.json").write_text(json.dumps({"config": {"steps": 1000}}))
+    rows = "".join(f"{s},0.5,0.1,5,{0.2 * s}\n" for s in range(100, 1001, 100))  # twins' pace
+    (run / "metrics.csv").write_text("step,loss,lr,steps_per_s,elapsed_s\n" + rows)
+    assert fits("EPYC", 250)
+
+
 def _limit(deadline, sweep_s=0.0, step_s=None, fill=False):
     from types import SimpleNamespace
 

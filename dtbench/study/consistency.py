@@ -66,6 +66,29 @@ def precision_here(job: Job) -> str:
     return precision_name(use_bf16(job.bf16_setting, pick_device(job.config["device"])))
 
 
+EMULATED = " (emulated bf16 matmuls)"
+
+
+def mode_of(run: str | Path, meta: dict) -> str:
+    """What a run trained in, as `--status` counts it: its first precision, "bf16 autocast
+    (emulated bf16 matmuls)" where any of its steps ran on emulated matmuls
+    (dtbench.device.bf16_kernels); "" where nothing says."""
+    from dtbench.train.rundir import bf16_kernels_of
+
+    prec = next(iter(run_precisions(run, meta)), "")
+    emulated = prec == "bf16 autocast" and "emulated" in bf16_kernels_of(meta)
+    return prec + (EMULATED if emulated else "")
+
+
+def mode_here(job: Job) -> str:
+    """What `job` would train in here, as `mode_of` names a run's."""
+    from dtbench.device import emulates_bf16, pick_device
+
+    prec = precision_here(job)
+    bf16 = prec == "bf16 autocast"
+    return prec + (EMULATED if emulates_bf16(pick_device(job.config["device"]), bf16) else "")
+
+
 def precision_refusals(cells: list[Job], todo: list[Job]) -> dict[str, str]:
     """Every cell of one env and bf16 setting trains in one precision: per env, the one-line
     refusal of the cells left to train or sweep here (`todo`) that would not train in what
@@ -171,7 +194,7 @@ def made_on(out: Path, cells: dict[str, dict]) -> dict[str, dict[str, Any]]:
         env = got.setdefault(name_parts(name)[0], {"precision": {}, "cpu": {}})
         from dtbench.train.rundir import bf16_kernels_of
 
-        emulated = " (emulated bf16 matmuls)" if "emulated" in bf16_kernels_of(meta) else ""
+        emulated = EMULATED if "emulated" in bf16_kernels_of(meta) else ""
         for prec in dict.fromkeys(run_precisions(run, meta)):
             prec += emulated if prec == "bf16 autocast" else ""
             env["precision"][prec] = env["precision"].get(prec, 0) + 1

@@ -27,6 +27,7 @@ from dtbench.study.consistency import (
     data_error,
     data_refusal,
     machine_kind,
+    mode_here,
     precision_refusals,
 )
 from dtbench.study.executors import local_executor, ray_executor
@@ -34,6 +35,7 @@ from dtbench.study.spec import Cell, Study
 from dtbench.study.state import (
     StateFile,
     cell_estimates,
+    kind_paces,
     lock_study,
     step_estimate,
     sweep_estimate,
@@ -302,30 +304,39 @@ def _admitted(study, out, state, cells, jobs, skip, note) -> list[Job]:
     return kept
 
 
-def time_limit_fits(out: Path, state: StateFile, deadline: float, clock=time.time):
+def time_limit_fits(
+    out: Path, state: StateFile, deadline: float, clock=time.time, kind: str | None = None
+):
     """fits(job): whether the job's cell, started now, is expected to finish by `deadline`.
     Its expected seconds are `cell_estimates`' (the done cells of its configuration, less
     what a started cell has trained), read afresh at each start so that every cell that
     finishes counts; a cell with no done cell of its configuration counts as the longest
     expected cell, and when no cell has one, cells start (their cost cannot be known). The
-    seconds are scaled by `todays_pace`: the cells running now, against their done twins."""
+    seconds are scaled by `todays_pace`: the cells running now, against their done twins;
+    until one has trained long enough, this `kind` of machine's pace in its done cells
+    in the job's mode (`kind_paces`; default: this machine's)."""
+    prior = _kind_prior(out, state, kind)
 
     def fits(job: Job) -> bool:
         s = _expected_s(cell_estimates(out, state.cells), job.cell)
         if s is None:
             return True
-        return clock() + s * todays_pace(out, state.cells) <= deadline
+        return clock() + s * todays_pace(out, state.cells, default=prior(job)) <= deadline
 
     return fits
 
 
-def time_limit_advances(out: Path, state: StateFile, deadline: float, clock=time.time):
+def time_limit_advances(
+    out: Path, state: StateFile, deadline: float, clock=time.time, kind: str | None = None
+):
     """advances(job): whether the job's cell, started now, is expected to reach its next
     checkpoint by `deadline` (`--fill`: a begun cell, first, and a worker that no cell fits;
     it trains to its last checkpoint before the limit and resumes on a later run; see
     `begun_first`). Its seconds per step are its
     `cell_estimates` seconds over its steps still to train (sweeps included: an over- rather
-    than an underestimate), at `todays_pace`; a cell with none goes by the longest expected."""
+    than an underestimate), at `todays_pace` (or `kind_paces`, as in `time_limit_fits`); a
+    cell with none goes by the longest expected."""
+    prior = _kind_prior(out, state, kind)
 
     def advances(job: Job) -> bool:
         trained = trained_steps(out, state.cells)
@@ -336,9 +347,17 @@ def time_limit_advances(out: Path, state: StateFile, deadline: float, clock=time
         done = min(trained.get(job.cell, 0), steps - 1)
         to_next = min(every - done % every, steps - done)
         per_step = s / (steps - done)
-        return clock() + per_step * to_next * todays_pace(out, state.cells) <= deadline
+        pace = todays_pace(out, state.cells, default=prior(job))
+        return clock() + per_step * to_next * pace <= deadline
 
     return advances
+
+
+def _kind_prior(out: Path, state: StateFile, kind: str | None) -> Callable[[Job], float]:
+    """prior(job): `kind_paces` of this kind of machine (or `kind`) in the job's mode here,
+    read once per run (its own done cells barely move it); 1 for a mode it has none of."""
+    paces = kind_paces(out, state.cells, kind or machine_kind())
+    return lambda job: paces.get(mode_here(job), 1.0) if paces else 1.0
 
 
 def begun_first(fits: Callable[[Job], bool], advances: Callable[[Job], bool]):

@@ -207,15 +207,18 @@ def cell_estimates(
     return each
 
 
-def todays_pace(out: Path, cells: dict[str, dict], window: int = 1000) -> float:
+def todays_pace(
+    out: Path, cells: dict[str, dict], window: int = 1000, default: float = 1.0
+) -> float:
     """How much slower (> 1) or faster (< 1) the cells train now than the done cells they
     are costed by: for each cell running now whose configuration has done cells in its env,
     its training seconds per step over its last `window` steps (the rows of its metrics.csv)
     over those cells' median training seconds per step; the median over such cells. A cell
     this run's time limit stopped (`stopped_at`) counts like a running one: it trained today.
-    A cell counts once its rows span half the window; 1 where none does. The same machine
-    kind can run a quarter slower on a busy day than when its done cells ran, and a time
-    limit that goes by their seconds alone starts cells that overrun it."""
+    A cell counts once its rows span half the window; `default` where none does (a run's
+    first picks: `kind_paces`). The same machine kind can run a quarter slower on a busy day
+    than when its done cells ran, and a time limit that goes by their seconds alone starts
+    cells that overrun it."""
     from dtbench.train.rundir import read_metrics
 
     train: dict[tuple[str, str], list[float]] = {}
@@ -239,7 +242,39 @@ def todays_pace(out: Path, cells: dict[str, dict], window: int = 1000) -> float:
             continue
         now = (last[1] - first[1]) / (last[0] - first[0])
         paces.append(now / (statistics.median(train[name_parts(name)]) / steps))
-    return statistics.median(paces) if paces else 1.0
+    return statistics.median(paces) if paces else default
+
+
+def kind_paces(out: Path, cells: dict[str, dict], kind: str) -> dict[str, float]:
+    """How much slower (> 1) or faster (< 1) `kind` of machine (`consistency.cpu_label`)
+    trained its done cells in each mode (`consistency.mode_of`: precision, emulated bf16 or
+    not) than the same configurations' done cells made otherwise: {mode: the median, over
+    the done cells whose run.json names that kind and mode, of each one's training seconds
+    over the median of its configuration's other done cells in its env}; a mode without
+    such twins is left out (a kind not seen before: {}). It is a run's pace before any of its
+    cells has trained long enough for `todays_pace`: the kinds a study meets differ 4× and
+    more (AMX Xeon, AVX-512 BF16 EPYCs, bf16 emulated on AVX2), and a run that began at pace
+    1 on a slow kind started cells it could not finish."""
+    from dtbench.study.consistency import cpu_label, mode_of
+
+    made: dict[tuple[str, str], list[tuple[float, str | None]]] = {}  # -> (s, mode if kind)
+    for name, c in cells.items():
+        if c.get("status") != "done" or not c.get("train_s"):
+            continue
+        run = out / "runs" / name
+        try:
+            meta = read_json(run / "run.json")
+            mode = mode_of(run, meta) if cpu_label(meta) == kind else None
+        except (OSError, UserError, AttributeError):
+            continue
+        made.setdefault(name_parts(name), []).append((c["train_s"], mode))
+    ratios: dict[str, list[float]] = {}
+    for runs in made.values():
+        for s, mode in runs:
+            other = [t for t, m in runs if m != mode]
+            if mode is not None and other:
+                ratios.setdefault(mode, []).append(s / statistics.median(other))
+    return {mode: statistics.median(r) for mode, r in ratios.items()}
 
 
 def sweep_estimate(cells: dict[str, dict], name: str) -> float:
