@@ -864,7 +864,10 @@ def test_skip_refused_runs_the_levels_whose_data_match_and_remembers_the_others(
     assert not (out / "runs" / "hopper-random__ddt__seed0").exists()
     assert random.read_bytes() == before
     refused = doc["datasets"]["hopper-random"]["refused_on"]
-    assert refused == {machine_kind(): content_fingerprint(load(random))}
+    # random data need no BLAS: no kernels to try them on
+    assert refused == {
+        machine_kind(): {"fingerprint": content_fingerprint(load(random)), "kernels": []}
+    }
     assert "transitions" in doc["datasets"]["hopper-random"]  # its cells' collection kept
     r = cli("study", toml, "--out", out, "--status")
     assert f"dataset hopper-random: collected on {machine_kind()} as" in r.out, r.out
@@ -1462,3 +1465,120 @@ def test_a_study_collects_medium_expert_on_its_fresh_medium(tmp_path, monkeypatc
     assert me.num_transitions == 600 and me.attrs["medium_transitions"] == 300
     for key in ("observations", "actions", "rewards", "terminals", "timeouts"):
         assert (getattr(me, key)[:300] == getattr(m, key)).all()
+
+
+def _medium_study(cli, tmp_path, seed=0):
+    """A hopper-medium study with one of its two cells left, done on data collected with
+    `seed` in place of the study's (another machine's data, as far as any kernels here go,
+    when it is not 0), whose study.json does not say which kernels made them (as a study's
+    before it recorded them)."""
+    import dtbench.behavior.levels as levels
+
+    toml = tmp_path / "medium.toml"
+    toml.write_text(tiny(tmp_path).read_text().replace('["random"]', '["medium"]'))
+    out = tmp_path / "out"
+    collect = levels.build_dataset
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(levels, "build_dataset", lambda *a, **kw: collect(*a, **{**kw, "seed": seed}))
+        assert cli("study", toml, "--out", out, "--workers", 1).code == 0
+    shutil.rmtree(out / "runs" / "hopper-medium__ddt__seed0")  # a cell left to train
+    (out / "datasets" / "hopper-medium.hdf5").unlink()  # a fresh machine
+    doc = json.loads((out / "study.json").read_text())
+    assert doc["datasets"]["hopper-medium"].pop("blas_core") == _openblas()
+    (out / "study.json").write_text(json.dumps(doc))
+    return toml, out
+
+
+def _openblas() -> str | None:
+    from dtbench.behavior.kernels import blas_core
+
+    return blas_core()
+
+
+needs_openblas = pytest.mark.skipif(_openblas() is None, reason="numpy is not built on OpenBLAS")
+
+
+def _elsewhere(mp, here):
+    """This process as a machine whose OpenBLAS picks other kernels ("Elsewhere") than
+    `here`, which it can run pinned: its own collections are other data than here's."""
+    import dtbench.behavior.kernels as kernels
+    import dtbench.behavior.levels as levels
+    import dtbench.study.runner as runner
+
+    collect = levels.build_dataset
+    mp.setattr(kernels, "blas_core", lambda: "Elsewhere")
+    mp.setattr(levels, "blas_core", lambda: "Elsewhere")
+    mp.setattr(runner, "runnable", lambda: [here])
+    mp.setattr(levels, "build_dataset", lambda *a, seed, **kw: collect(*a, seed=seed + 7, **kw))
+
+
+@needs_openblas
+def test_a_refused_collection_is_made_again_on_the_kernels_that_made_its_cells(cli, tmp_path):
+    """A machine whose OpenBLAS picks other kernels than the one that made the cells' data
+    collects other data; the study collects again on each other kernels it can run, keeps
+    the collection that is the cells' data, records its kernels, and on a fresh machine of
+    that kind collects on them at once."""
+    import dtbench.behavior.levels as levels
+    from dtbench.behavior.kernels import blas_core
+
+    here = blas_core()
+    toml, out = _medium_study(cli, tmp_path)
+    with pytest.MonkeyPatch.context() as mp:
+        _elsewhere(mp, here)
+        r = cli("study", toml, "--out", out, "--workers", 1)
+    assert r.code == 0, r.err
+    assert f"collecting hopper-medium on OpenBLAS's {here} kernels" in r.err, r.err
+    doc = json.loads((out / "study.json").read_text())
+    assert doc["cells"]["hopper-medium__ddt__seed0"]["status"] == "done"
+    assert doc["datasets"]["hopper-medium"]["blas_core"] == here  # tried first from now on
+    assert "refused_on" not in doc["datasets"]["hopper-medium"]
+    shutil.rmtree(out / "runs" / "hopper-medium__ddt__seed0")
+    (out / "datasets" / "hopper-medium.hdf5").unlink()
+
+    def no_collection(*a, **kw):
+        raise AssertionError("collected on kernels that do not make the cells' data")
+
+    with pytest.MonkeyPatch.context() as mp:
+        _elsewhere(mp, here)
+        mp.setattr(levels, "build_dataset", no_collection)
+        r = cli("study", toml, "--out", out, "--workers", 1)
+    assert r.code == 0, r.err
+    assert r.err.count("collecting hopper-medium on OpenBLAS's") == 1, r.err
+
+
+@needs_openblas
+def test_data_no_kernels_here_reproduce_are_refused_after_trying_each(cli, tmp_path):
+    """Cells whose data no kernels this machine runs collect (data of another seed here):
+    each is tried, the refusal names them, `--skip-refused` records them under this kind of
+    machine and a later run of that kind skips the dataset without collecting it."""
+    import dtbench.behavior.kernels as kernels
+    from dtbench.behavior.kernels import blas_core
+    from dtbench.study.consistency import machine_kind
+
+    here = blas_core()
+    toml, out = _medium_study(cli, tmp_path, seed=3)
+    with pytest.MonkeyPatch.context() as mp:
+        _elsewhere(mp, here)
+        r = cli("study", toml, "--out", out, "--workers", 1)
+    assert r.code == 2, r.err
+    assert "is not the hopper-medium data" in r.err
+    assert f"(collected on OpenBLAS's Elsewhere, {here} kernels)" in r.err, r.err
+    (out / "datasets" / "hopper-medium.hdf5").unlink()  # a fresh machine of the same kind
+    with pytest.MonkeyPatch.context() as mp:
+        _elsewhere(mp, here)
+        r = cli("study", toml, "--out", out, "--workers", 1, "--skip-refused")
+    assert r.code == 0 and "skipped hopper-medium: " in r.err, r.err
+    doc = json.loads((out / "study.json").read_text())
+    refused = doc["datasets"]["hopper-medium"]["refused_on"][machine_kind()]
+    assert refused["kernels"] == ["Elsewhere", here]
+    assert doc["cells"]["hopper-medium__ddt__seed0"]["status"] == "pending"
+
+    def no_collection(*a, **kw):
+        raise AssertionError("collected a dataset refused before on every kernel here")
+
+    with pytest.MonkeyPatch.context() as mp:
+        _elsewhere(mp, here)
+        mp.setattr(kernels, "collect_with", no_collection)
+        mp.setattr("dtbench.behavior.levels.build_dataset", no_collection)
+        r = cli("study", toml, "--out", out, "--workers", 1, "--skip-refused")
+    assert r.code == 0 and "was refused before" in r.err, r.err

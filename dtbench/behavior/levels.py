@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dtbench.behavior.kernels import KERNEL_FREE, blas_core
 from dtbench.behavior.rollouts import rollout_transitions
 from dtbench.behavior.shipped import (
     CONSERVATIVE,
@@ -55,7 +56,7 @@ def default_learner_dir(env: EnvInfo, seed: int = 0) -> Path:
 
 def _same_medium(medium: Trajectories | None, env: EnvInfo, n: int, attrs: dict) -> bool:
     """Whether `medium` is what medium-expert's first half would roll out: `attrs` are the
-    medium-expert dataset's so far (seed, num_envs, policy set and card)."""
+    medium-expert dataset's so far (seed, num_envs, policy set, card and BLAS kernels)."""
     if medium is None or medium.next_observations is None:
         return False
     a = medium.attrs
@@ -65,6 +66,7 @@ def _same_medium(medium: Trajectories | None, env: EnvInfo, n: int, attrs: dict)
         and medium.num_transitions == n
         and "trajectories" not in a
         and all(a.get(k) == attrs[k] for k in ("seed", "num_envs", "policy_set"))
+        and a.get("blas_core") == attrs.get("blas_core")  # dtbench.behavior.kernels
         and a.get("policy_card_sha256") == attrs["policy_card_sha256"]
     )
 
@@ -111,6 +113,8 @@ def build_dataset(
     if trajectories is not None:
         attrs["trajectories"] = trajectories
     roll = {"episodes": trajectories}
+    if level not in KERNEL_FREE:  # the kernels its policies acted on
+        attrs["blas_core"] = blas_core()
     if level != "random":  # which policies made it: set, card, and each policy's return
         card = read_card(env, policy_set)
         custom = os.environ.get("DTBENCH_POLICIES")

@@ -191,9 +191,12 @@ def study(
                 lines.append(
                     f"dataset {key}: {d['transitions']:,} transitions, collected in "
                     f"{d['collect_s']:.0f} s"
+                    + (f" on OpenBLAS's {d['blas_core']} kernels" if d.get("blas_core") else "")
                 )
-            for kind, fp in d.get("refused_on", {}).items():  # --skip-refused skips these
-                lines.append(f"dataset {key}: collected on {kind} as {fp[:20]}…, refused")
+            for kind, r in d.get("refused_on", {}).items():  # --skip-refused skips these
+                fp, cores = (r, "") if isinstance(r, str) else (r["fingerprint"], r["kernels"])
+                on = f" (OpenBLAS kernels {', '.join(cores)})" if cores else ""
+                lines.append(f"dataset {key}: collected on {kind}{on} as {fp[:20]}…, refused")
         for env, m in st["made_on"].items():  # one kind of machine per env (docs/studies.md)
             precs = ", ".join(f"{p} ({n})" for p, n in m["precision"].items())
             cpus = ", ".join(f"{c} ({n})" for c, n in m["cpu"].items())

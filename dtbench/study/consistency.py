@@ -4,10 +4,12 @@ A study is resumed over many sessions, and the machine under it may change betwe
 Two things that make its cells comparable do not survive every such change:
 
 - the data: a fresh machine collects each level again (a published study keeps no
-  datasets), and a collection is bit-exact only on the same kind of processor (measured:
-  hopper-medium on an AMD EPYC and on an AMX Xeon; likely torch's CPU kernels, which round
-  differently on AVX2, AVX-512 and AMX: a last-bit difference in one action and the
-  simulator gives another trajectory);
+  datasets), and a collection is bit-exact only on the same BLAS kernels: the behaviour
+  policies' matmuls round differently on OpenBLAS's kernels for AVX2 and for AVX-512, a
+  last-bit difference in one action and the simulator gives another trajectory. The study
+  collects a refused dataset again on each other set of kernels the processor runs
+  (dtbench.behavior.kernels), so that an AVX-512 machine OpenBLAS does not know collects
+  the data of one it does;
 - the precision: bf16 = "auto" trains in bf16 autocast on CUDA and on CPUs with AMX or
   AVX-512 BF16, in fp32 on every other machine.
 
@@ -150,7 +152,7 @@ def data_refusal(cells: list[Job], key: str, path: Path) -> tuple[str, str] | No
     why = (
         f"{path} ({here[:20]}…) is not the {key} data {len(set(names))} cells of this "
         f"study trained on ({fp[:20]}…, e.g. {names[0]}): a collection is bit-exact "
-        "only on the same kind of machine"
+        "only on the same BLAS kernels"
     )
     return why, here
 
@@ -158,9 +160,9 @@ def data_refusal(cells: list[Job], key: str, path: Path) -> tuple[str, str] | No
 def data_error(why: str) -> UserError:
     """A `data_refusal` as the error a study stops with."""
     return UserError(
-        f"{why}; finish the study on the kind that made its cells (here, only the levels "
-        "whose data match: --dataset ENV-LEVEL, or --skip-refused), or start a new study "
-        "directory"
+        f"{why}; finish the study on a machine that runs the kernels that made its cells "
+        "(here, only the levels whose data match: --dataset ENV-LEVEL, or --skip-refused), "
+        "or start a new study directory"
     )
 
 

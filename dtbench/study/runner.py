@@ -19,6 +19,7 @@ from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
+from dtbench.behavior.kernels import KERNEL_FREE, runnable
 from dtbench.errors import UserError
 from dtbench.provenance import utc_now
 from dtbench.study.cells import Job, cell_job, finished_cell, needs_dataset
@@ -54,25 +55,33 @@ def prepare_datasets(
     progress=None,
     needed: set[str] | None = None,
     state=None,
-    check: Callable[[str, Path], bool] | None = None,
+    refusal: Callable[[str, Path], object] | None = None,
+    refused: Callable[[str, object, list[str]], None] | None = None,
+    note: Callable[[str], None] | None = None,
 ) -> dict[str, Path]:
     """Collect each (env, level) dataset once; reuse a valid file made with the same seed
     and size. `needed` limits it to those datasets (ENV-LEVEL: the ones a cell still has to
-    train on); `state` records each collection's wall time once `check` has passed it;
-    `check(key, path)` sees each dataset as soon as it is ready, so that data another kind
-    of machine made is refused after one collection, not after all of them (it raises, or
-    returns False for a dataset the study goes on without)."""
-    from dtbench.behavior.levels import build_dataset
-    from dtbench.data.format import load, save
-    from dtbench.envs import get_env
+    train on); `state` records each accepted collection's wall time and BLAS kernels.
 
-    paths, mediums = {}, {}
+    `refusal(key, path)` sees each dataset as soon as it is ready: None accepts it, anything
+    else is why it is not the data the study's cells trained on. A refused one is collected
+    again on each other set of BLAS kernels this processor runs (dtbench.behavior.kernels:
+    the data follow from the kernels, not from the machine), the kernels that made the
+    env's or the dataset's accepted data first, and the first accepted is kept; if none is,
+    `refused(key, why, kernels tried)` is told (it raises, so that data another kind of
+    machine made stop the study after one dataset, or returns to go on without it)."""
+    from dtbench.behavior.kernels import blas_core
+    from dtbench.data.format import load
+
+    here = blas_core()
+    paths, mediums, pinned = {}, {}, {}
     # medium before medium-expert, whose first half a fresh medium dataset already holds
     order = sorted(study.datasets, key=lambda d: d[1] == "medium-expert")
     for env_name, level in order:
-        if needed is not None and f"{env_name}-{level}" not in needed:
+        key = f"{env_name}-{level}"
+        if needed is not None and key not in needed:
             continue
-        path = dataset_path(out, f"{env_name}-{level}")
+        path = dataset_path(out, key)
         if path.exists():
             try:
                 t = load(path)
@@ -85,31 +94,73 @@ def prepare_datasets(
                 same = False
             if not same:
                 path.unlink()
+        # the kernels that made this dataset's or this env's accepted data before, first
+        known = (state.datasets.get(key, {}).get("blas_core") if state else None) or pinned.get(
+            env_name
+        )
+        cores = sorted(runnable(), key=lambda c: c != known)
         record = None
         if not path.exists():
-            t0 = time.perf_counter()
-            t = build_dataset(
-                get_env(env_name),
-                level,
-                study.transitions,
-                seed=study.data_seed,
-                progress=progress,
-                policy_set=study.policies,
-                medium=mediums.get(env_name),
-            )
-            save(t, path)
-            record = dict(
-                transitions=t.num_transitions,
-                collect_s=round(time.perf_counter() - t0, 1),
-                collected_at=utc_now(),
-            )
+            first = known if known in cores and known != here else None
+            t, record = _collect(study, env_name, level, path, mediums, first, progress, note)
+        why = None if refusal is None else refusal(key, path)
+        free = level in KERNEL_FREE  # data no BLAS made: none to try
+        tried = [] if free else [t.attrs.get("blas_core") or "unknown"]
+        for core in [c for c in cores if c not in tried] if why is not None and not free else []:
+            t, record = _collect(study, env_name, level, path, mediums, core, progress, note)
+            tried.append(core)
+            why = refusal(key, path)
+            if why is None:
+                break
+        if why is not None:
+            refused(key, why, tried)
+            continue
+        if t.attrs.get("blas_core") not in (None, here):
+            pinned[env_name] = t.attrs["blas_core"]
         if level == "medium":
-            mediums[env_name] = t
-        paths[f"{env_name}-{level}"] = path
-        accepted = check is None or check(f"{env_name}-{level}", path)
-        if accepted and record is not None and state is not None:  # not a refused one
-            state.dataset(f"{env_name}-{level}", **record)
+            mediums[env_name] = path
+        paths[key] = path
+        if record is not None and state is not None:
+            state.dataset(key, **record)
     return paths
+
+
+def _collect(study, env_name, level, path, mediums, core, progress, note):
+    """Collect one dataset into `path`, in this process (`core` None) or on OpenBLAS's
+    `core` kernels in a fresh one; (the dataset, its study.json record)."""
+    from dtbench.behavior.kernels import collect_with
+    from dtbench.behavior.levels import build_dataset
+    from dtbench.data.format import load, save
+    from dtbench.envs import get_env
+
+    t0 = time.perf_counter()
+    if core is None:
+        medium = load(mediums[env_name]) if env_name in mediums else None
+        t = build_dataset(
+            get_env(env_name),
+            level,
+            study.transitions,
+            seed=study.data_seed,
+            progress=progress,
+            policy_set=study.policies,
+            medium=medium,
+        )
+        save(t, path)
+    else:
+        if note is not None:
+            note(f"collecting {env_name}-{level} on OpenBLAS's {core} kernels")
+        collect_with(
+            core, path, env_name, level, study.transitions, study.data_seed, study.policies,
+            medium=mediums.get(env_name),
+        )  # fmt: skip
+        t = load(path)
+    record = dict(
+        transitions=t.num_transitions,
+        collect_s=round(time.perf_counter() - t0, 1),
+        collected_at=utc_now(),
+        **({"blas_core": t.attrs["blas_core"]} if t.attrs.get("blas_core") else {}),
+    )
+    return t, record
 
 
 def select_cells(
@@ -178,8 +229,9 @@ def run_study(
     precision per env. With `report`, the study's report is written to out/report at the
     end, still under the lock, so that no other study process writes cells while the report
     reads them. With `skip_refused`, an env whose cells this machine would train in another
-    precision, and a dataset whose collection here is not its cells' (or was refused before
-    on this kind of machine: study.json's "refused_on"), are skipped, each told to `note`,
+    precision, and a dataset whose collections here are not its cells' on any BLAS kernels
+    this processor runs (`prepare_datasets`; or were refused before on this kind of machine:
+    study.json's "refused_on"), are skipped, each told to `note`,
     and the rest run; without it the first such stops the study (`check_precision`,
     `data_error`)."""
     out = Path(out)
@@ -276,25 +328,28 @@ def _admitted(study, out, state, cells, jobs, skip, note) -> list[Job]:
     # (results without datasets), or one that lacks only sweeps collects nothing
     needed = {Path(j.dataset).stem for j in jobs if needs_dataset(j)}
     kind, skipped = machine_kind(), set()
+    free = {f"{e}-{lv}" for e, lv in study.datasets if lv in KERNEL_FREE}
     for key in sorted(needed) if skip else []:
+        # refused on every set of kernels it depends on that this machine runs
         before = state.datasets.get(key, {}).get("refused_on", {}).get(kind)
-        if before:
-            why = f"refused before ({before[:20]}…, not its cells' data)"
+        tried = set(before.get("kernels", [])) if isinstance(before, dict) else None
+        if tried is not None and (key in free or set(runnable()) <= tried):
+            why = f"refused before ({before['fingerprint'][:20]}…, not its cells' data)"
             note(f"skipped {key}: its collection on this kind of machine ({kind}) was {why}")
             skipped.add(key)
 
-    def check(key: str, path: Path) -> bool:
-        why = data_refusal(cells, key, path)
-        if why is None:
-            return True
-        state.refused(key, kind, why[1])
+    def refused(key: str, why: tuple[str, str], tried: list[str]) -> None:
+        state.refused(key, kind, why[1], tried)
+        told = why[0] + (f" (collected on OpenBLAS's {', '.join(tried)} kernels)" if tried else "")
         if not skip:
-            raise data_error(why[0])
-        note(f"skipped {key}: {why[0]}")
+            raise data_error(told)
+        note(f"skipped {key}: {told}")
         skipped.add(key)
-        return False
 
-    prepare_datasets(study, out, needed=needed - skipped, state=state, check=check)
+    prepare_datasets(
+        study, out, needed=needed - skipped, state=state,
+        refusal=lambda key, path: data_refusal(cells, key, path), refused=refused, note=note,
+    )  # fmt: skip
     kept = []
     for j in jobs:
         if needs_dataset(j) and Path(j.dataset).stem in skipped:

@@ -50,9 +50,11 @@ class StateFile:
         self.datasets[key] = {**kw, **({"refused_on": refused} if refused else {})}
         self.write()
 
-    def refused(self, key: str, kind: str, fingerprint: str) -> None:
-        """A collection of `key` on `kind` of machine that is not the cells' data."""
-        self.datasets.setdefault(key, {}).setdefault("refused_on", {})[kind] = fingerprint
+    def refused(self, key: str, kind: str, fingerprint: str, kernels: list[str]) -> None:
+        """Collections of `key` on `kind` of machine, on each of `kernels` (OpenBLAS's), that
+        are not the cells' data; `fingerprint`: the last one's."""
+        entry = {"fingerprint": fingerprint, "kernels": kernels}
+        self.datasets.setdefault(key, {}).setdefault("refused_on", {})[kind] = entry
         self.write()
 
     def write(self) -> None:
