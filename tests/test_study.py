@@ -1520,9 +1520,13 @@ def test_a_refused_collection_is_made_again_on_the_kernels_that_made_its_cells(c
     that kind collects on them at once."""
     import dtbench.behavior.levels as levels
     from dtbench.behavior.kernels import blas_core
+    from dtbench.study.consistency import machine_kind
 
     here = blas_core()
     toml, out = _medium_study(cli, tmp_path)
+    doc = json.loads((out / "study.json").read_text())  # as a study refused here before
+    doc["datasets"]["hopper-medium"]["refused_on"] = {machine_kind(): "content:other", "X": "y"}
+    (out / "study.json").write_text(json.dumps(doc))
     with pytest.MonkeyPatch.context() as mp:
         _elsewhere(mp, here)
         r = cli("study", toml, "--out", out, "--workers", 1)
@@ -1531,7 +1535,7 @@ def test_a_refused_collection_is_made_again_on_the_kernels_that_made_its_cells(c
     doc = json.loads((out / "study.json").read_text())
     assert doc["cells"]["hopper-medium__ddt__seed0"]["status"] == "done"
     assert doc["datasets"]["hopper-medium"]["blas_core"] == here  # tried first from now on
-    assert "refused_on" not in doc["datasets"]["hopper-medium"]
+    assert doc["datasets"]["hopper-medium"]["refused_on"] == {"X": "y"}  # not here any more
     shutil.rmtree(out / "runs" / "hopper-medium__ddt__seed0")
     (out / "datasets" / "hopper-medium.hdf5").unlink()
 

@@ -121,7 +121,7 @@ def prepare_datasets(
             mediums[env_name] = path
         paths[key] = path
         if record is not None and state is not None:
-            state.dataset(key, **record)
+            state.dataset(key, machine_kind(), **record)
     return paths
 
 

@@ -44,9 +44,11 @@ class StateFile:
         self.cells[name].update(kw, updated_at=utc_now())
         self.write()
 
-    def dataset(self, key: str, **kw) -> None:
-        """The collection the study's cells train on (its refusals elsewhere kept)."""
-        refused = self.datasets.get(key, {}).get("refused_on")
+    def dataset(self, key: str, kind: str | None = None, **kw) -> None:
+        """The collection the study's cells train on, made on `kind` of machine: its
+        refusals on other kinds are kept, one on `kind` (on other kernels) is dropped."""
+        refused = dict(self.datasets.get(key, {}).get("refused_on", {}))
+        refused.pop(kind, None)
         self.datasets[key] = {**kw, **({"refused_on": refused} if refused else {})}
         self.write()
 
