@@ -1508,6 +1508,7 @@ def _elsewhere(mp, here):
     collect = levels.build_dataset
     mp.setattr(kernels, "blas_core", lambda: "Elsewhere")
     mp.setattr(levels, "blas_core", lambda: "Elsewhere")
+    mp.setattr(runner, "blas_core", lambda: "Elsewhere")
     mp.setattr(runner, "runnable", lambda: [here])
     mp.setattr(levels, "build_dataset", lambda *a, seed, **kw: collect(*a, seed=seed + 7, **kw))
 
@@ -1519,6 +1520,7 @@ def test_a_refused_collection_is_made_again_on_the_kernels_that_made_its_cells(c
     the collection that is the cells' data, records its kernels, and on a fresh machine of
     that kind collects on them at once."""
     import dtbench.behavior.levels as levels
+    import dtbench.study.runner as runner
     from dtbench.behavior.kernels import blas_core
     from dtbench.study.consistency import machine_kind
 
@@ -1548,6 +1550,18 @@ def test_a_refused_collection_is_made_again_on_the_kernels_that_made_its_cells(c
         r = cli("study", toml, "--out", out, "--workers", 1)
     assert r.code == 0, r.err
     assert r.err.count("collecting hopper-medium on OpenBLAS's") == 1, r.err
+    # a processor that cannot run those kernels is told at once, without collecting
+    shutil.rmtree(out / "runs" / "hopper-medium__ddt__seed0")
+    (out / "datasets" / "hopper-medium.hdf5").unlink()
+    with pytest.MonkeyPatch.context() as mp:
+        _elsewhere(mp, here)
+        mp.setattr(runner, "runnable", lambda: [])
+        mp.setattr(levels, "build_dataset", no_collection)
+        r = cli("study", toml, "--out", out, "--workers", 1)
+        assert r.code == 2 and f"OpenBLAS's {here} kernels, which this processor" in r.err, r.err
+        r = cli("study", toml, "--out", out, "--workers", 1, "--skip-refused")
+    assert r.code == 0 and "skipped hopper-medium: " in r.err, r.err
+    assert not (out / "runs" / "hopper-medium__ddt__seed0").exists()
 
 
 @needs_openblas

@@ -136,11 +136,7 @@ def data_refusal(cells: list[Job], key: str, path: Path) -> tuple[str, str] | No
     from dtbench.data.format import load
     from dtbench.train.rundir import content_fingerprint, same_dataset
 
-    made: dict[str, list[str]] = defaultdict(list)
-    for job in cells:
-        meta = _meta(job)
-        if meta and Path(job.dataset).stem == key:
-            made[meta["dataset"]["fingerprint"]].append(job.cell)
+    made = trained_on(cells, key)
     if not made:
         return None
     data = load(path)
@@ -155,6 +151,16 @@ def data_refusal(cells: list[Job], key: str, path: Path) -> tuple[str, str] | No
         "only on the same BLAS kernels"
     )
     return why, here
+
+
+def trained_on(cells: list[Job], key: str) -> dict[str, list[str]]:
+    """The datasets the cells of `key` with a run trained on: fingerprint -> cell names."""
+    made: dict[str, list[str]] = defaultdict(list)
+    for job in cells:
+        meta = _meta(job)
+        if meta and Path(job.dataset).stem == key:
+            made[meta["dataset"]["fingerprint"]].append(job.cell)
+    return made
 
 
 def data_error(why: str) -> UserError:

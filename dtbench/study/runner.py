@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
-from dtbench.behavior.kernels import KERNEL_FREE, runnable
+from dtbench.behavior.kernels import KERNEL_FREE, blas_core, runnable
 from dtbench.errors import UserError
 from dtbench.provenance import utc_now
 from dtbench.study.cells import Job, cell_job, finished_cell, needs_dataset
@@ -30,6 +30,7 @@ from dtbench.study.consistency import (
     machine_kind,
     mode_here,
     precision_refusals,
+    trained_on,
 )
 from dtbench.study.executors import local_executor, ray_executor
 from dtbench.study.spec import Cell, Study
@@ -70,7 +71,6 @@ def prepare_datasets(
     env's or the dataset's accepted data first, and the first accepted is kept; if none is,
     `refused(key, why, kernels tried)` is told (it raises, so that data another kind of
     machine made stop the study after one dataset, or returns to go on without it)."""
-    from dtbench.behavior.kernels import blas_core
     from dtbench.data.format import load
 
     here = blas_core()
@@ -336,6 +336,17 @@ def _admitted(study, out, state, cells, jobs, skip, note) -> list[Job]:
         if tried is not None and (key in free or set(runnable()) <= tried):
             why = f"refused before ({before['fingerprint'][:20]}…, not its cells' data)"
             note(f"skipped {key}: its collection on this kind of machine ({kind}) was {why}")
+            skipped.add(key)
+    for key in sorted(needed - skipped - free):  # kernels this processor cannot run
+        made = state.datasets.get(key, {}).get("blas_core")
+        if made and made not in runnable() and made != blas_core() and trained_on(cells, key):
+            why = (
+                f"{key}: its cells' data were collected on OpenBLAS's {made} kernels, which "
+                f"this processor does not run ({blas_core()} here)"
+            )
+            if not skip:
+                raise data_error(why)
+            note(f"skipped {key}: {why}")
             skipped.add(key)
 
     def refused(key: str, why: tuple[str, str], tried: list[str]) -> None:
