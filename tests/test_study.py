@@ -1480,7 +1480,7 @@ def _medium_study(cli, tmp_path, seed=0):
     collect = levels.build_dataset
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(levels, "build_dataset", lambda *a, **kw: collect(*a, **{**kw, "seed": seed}))
-        assert cli("study", toml, "--out", out, "--workers", 1).code == 0
+        assert cli("study", toml, "--out", out, "--workers", 1, "--no-report").code == 0
     shutil.rmtree(out / "runs" / "hopper-medium__ddt__seed0")  # a cell left to train
     (out / "datasets" / "hopper-medium.hdf5").unlink()  # a fresh machine
     doc = json.loads((out / "study.json").read_text())
@@ -1531,7 +1531,7 @@ def test_a_refused_collection_is_made_again_on_the_kernels_that_made_its_cells(c
     (out / "study.json").write_text(json.dumps(doc))
     with pytest.MonkeyPatch.context() as mp:
         _elsewhere(mp, here)
-        r = cli("study", toml, "--out", out, "--workers", 1)
+        r = cli("study", toml, "--out", out, "--workers", 1, "--no-report")
     assert r.code == 0, r.err
     assert f"collecting hopper-medium on OpenBLAS's {here} kernels" in r.err, r.err
     doc = json.loads((out / "study.json").read_text())
@@ -1547,7 +1547,7 @@ def test_a_refused_collection_is_made_again_on_the_kernels_that_made_its_cells(c
     with pytest.MonkeyPatch.context() as mp:
         _elsewhere(mp, here)
         mp.setattr(levels, "build_dataset", no_collection)
-        r = cli("study", toml, "--out", out, "--workers", 1)
+        r = cli("study", toml, "--out", out, "--workers", 1, "--no-report")
     assert r.code == 0, r.err
     assert r.err.count("collecting hopper-medium on OpenBLAS's") == 1, r.err
     # a processor that cannot run those kernels is told at once, without collecting
@@ -1557,9 +1557,9 @@ def test_a_refused_collection_is_made_again_on_the_kernels_that_made_its_cells(c
         _elsewhere(mp, here)
         mp.setattr(runner, "runnable", lambda: [])
         mp.setattr(levels, "build_dataset", no_collection)
-        r = cli("study", toml, "--out", out, "--workers", 1)
+        r = cli("study", toml, "--out", out, "--workers", 1, "--no-report")
         assert r.code == 2 and f"OpenBLAS's {here} kernels, which this processor" in r.err, r.err
-        r = cli("study", toml, "--out", out, "--workers", 1, "--skip-refused")
+        r = cli("study", toml, "--out", out, "--workers", 1, "--no-report", "--skip-refused")
     assert r.code == 0 and "skipped hopper-medium: " in r.err, r.err
     assert not (out / "runs" / "hopper-medium__ddt__seed0").exists()
 
@@ -1577,14 +1577,14 @@ def test_data_no_kernels_here_reproduce_are_refused_after_trying_each(cli, tmp_p
     toml, out = _medium_study(cli, tmp_path, seed=3)
     with pytest.MonkeyPatch.context() as mp:
         _elsewhere(mp, here)
-        r = cli("study", toml, "--out", out, "--workers", 1)
+        r = cli("study", toml, "--out", out, "--workers", 1, "--no-report")
     assert r.code == 2, r.err
     assert "is not the hopper-medium data" in r.err
     assert f"(collected on OpenBLAS's Elsewhere, {here} kernels)" in r.err, r.err
     (out / "datasets" / "hopper-medium.hdf5").unlink()  # a fresh machine of the same kind
     with pytest.MonkeyPatch.context() as mp:
         _elsewhere(mp, here)
-        r = cli("study", toml, "--out", out, "--workers", 1, "--skip-refused")
+        r = cli("study", toml, "--out", out, "--workers", 1, "--no-report", "--skip-refused")
     assert r.code == 0 and "skipped hopper-medium: " in r.err, r.err
     doc = json.loads((out / "study.json").read_text())
     refused = doc["datasets"]["hopper-medium"]["refused_on"][machine_kind()]
@@ -1598,5 +1598,5 @@ def test_data_no_kernels_here_reproduce_are_refused_after_trying_each(cli, tmp_p
         _elsewhere(mp, here)
         mp.setattr(kernels, "collect_with", no_collection)
         mp.setattr("dtbench.behavior.levels.build_dataset", no_collection)
-        r = cli("study", toml, "--out", out, "--workers", 1, "--skip-refused")
+        r = cli("study", toml, "--out", out, "--workers", 1, "--no-report", "--skip-refused")
     assert r.code == 0 and "was refused before" in r.err, r.err
