@@ -1550,6 +1550,17 @@ def test_a_refused_collection_is_made_again_on_the_kernels_that_made_its_cells(c
         r = cli("study", toml, "--out", out, "--workers", 1, "--no-report")
     assert r.code == 0, r.err
     assert r.err.count("collecting hopper-medium on OpenBLAS's") == 1, r.err
+    # kernels OpenBLAS does not take are passed over, said so, and the study goes on
+    shutil.rmtree(out / "runs" / "hopper-medium__ddt__seed0")
+    (out / "datasets" / "hopper-medium.hdf5").unlink()
+    doc = json.loads((out / "study.json").read_text())
+    del doc["datasets"]["hopper-medium"]["blas_core"]
+    (out / "study.json").write_text(json.dumps(doc))
+    with pytest.MonkeyPatch.context() as mp:
+        _elsewhere(mp, here)
+        mp.setattr(runner, "runnable", lambda: ["NoSuchCore", here])
+        r = cli("study", toml, "--out", out, "--workers", 1, "--no-report")
+    assert r.code == 0 and "on OpenBLAS NoSuchCore kernels: OpenBLAS runs" in r.err, r.err
     # a processor that cannot run those kernels is told at once, without collecting
     shutil.rmtree(out / "runs" / "hopper-medium__ddt__seed0")
     (out / "datasets" / "hopper-medium.hdf5").unlink()

@@ -102,12 +102,16 @@ def prepare_datasets(
         record = None
         if not path.exists():
             first = known if known in cores and known != here else None
-            t, record = _collect(study, env_name, level, path, mediums, first, progress, note)
+            got = first and _collect(study, env_name, level, path, mediums, first, progress, note)
+            t, record = got or _collect(study, env_name, level, path, mediums, None, progress)
         why = None if refusal is None else refusal(key, path)
         free = level in KERNEL_FREE  # data no BLAS made: none to try
         tried = [] if free else [t.attrs.get("blas_core") or "unknown"]
         for core in [c for c in cores if c not in tried] if why is not None and not free else []:
-            t, record = _collect(study, env_name, level, path, mediums, core, progress, note)
+            got = _collect(study, env_name, level, path, mediums, core, progress, note)
+            if got is None:  # OpenBLAS did not take the pin: the file is the last try's
+                continue
+            t, record = got
             tried.append(core)
             why = refusal(key, path)
             if why is None:
@@ -125,9 +129,10 @@ def prepare_datasets(
     return paths
 
 
-def _collect(study, env_name, level, path, mediums, core, progress, note):
+def _collect(study, env_name, level, path, mediums, core, progress, note=None):
     """Collect one dataset into `path`, in this process (`core` None) or on OpenBLAS's
-    `core` kernels in a fresh one; (the dataset, its study.json record)."""
+    `core` kernels in a fresh one; (the dataset, its study.json record), or None where the
+    fresh process failed (told to `note`; `path` is left as it was)."""
     from dtbench.behavior.kernels import collect_with
     from dtbench.behavior.levels import build_dataset
     from dtbench.data.format import load, save
@@ -149,10 +154,15 @@ def _collect(study, env_name, level, path, mediums, core, progress, note):
     else:
         if note is not None:
             note(f"collecting {env_name}-{level} on OpenBLAS's {core} kernels")
-        collect_with(
-            core, path, env_name, level, study.transitions, study.data_seed, study.policies,
-            medium=mediums.get(env_name),
-        )  # fmt: skip
+        try:
+            collect_with(
+                core, path, env_name, level, study.transitions, study.data_seed,
+                study.policies, medium=mediums.get(env_name),
+            )  # fmt: skip
+        except RuntimeError as e:
+            if note is not None:
+                note(str(e))
+            return None
         t = load(path)
     record = dict(
         transitions=t.num_transitions,
