@@ -1411,8 +1411,11 @@ def test_a_time_limit_leaves_the_cells_that_do_not_fit_pending(cli, tmp_path):
     }
     assert not (out / "runs" / "hopper-random__dt__seed1").exists()
     assert not (out / "report").exists() and "report:" not in r.err  # --no-report
-    r = cli("study", more, "--out", out, "--workers", 1, "--time-limit", "2h")
-    assert r.code == 0 and "not started" not in r.err
+    # Each seed1 cell's sweeps are costed at the hour its twin's took, times this run's
+    # training pace over the twin's: the pace of a tiny run is noise (2-3x on a busy
+    # machine), so the limit that lets both cells finish leaves room for it.
+    r = cli("study", more, "--out", out, "--workers", 1, "--time-limit", "24h")
+    assert r.code == 0 and "not started" not in r.err, r.err
     assert (out / "report" / "report.md").is_file()
     assert all(
         c["status"] == "done"
