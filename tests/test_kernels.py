@@ -40,6 +40,25 @@ def test_a_pin_that_openblas_does_not_take_is_an_error_and_writes_nothing(tmp_pa
     assert not path.exists()
 
 
+@needs_openblas
+def test_collect_refuses_a_pin_that_openblas_did_not_take_and_names_the_kernels(
+    cli, tmp_path, monkeypatch
+):
+    """OpenBLAS loads its own pick for a pin it does not know: `dtbench collect` under such a
+    pin is refused before it collects (exit 2, nothing written), a pin it took collects and
+    says on which kernels, and a level no kernels act on is not concerned."""
+    out = tmp_path / "m.hdf5"
+    monkeypatch.setenv(kernels.PIN, "NoSuchCore")
+    r = cli("collect", "hopper", "medium", "-n", 200, "--out", out)
+    assert r.code == 2 and f"numpy's OpenBLAS runs {HERE} kernels here" in r.err, r.err
+    assert "not NoSuchCore's" in r.err and not out.exists()
+    assert cli("collect", "hopper", "random", "-n", 200, "--out", out).code == 0
+    monkeypatch.setenv(kernels.PIN, HERE.lower())  # OpenBLAS reads the name in any case
+    r = cli("collect", "hopper", "medium", "-n", 200, "--out", out, "--force")
+    assert r.code == 0 and f"on OpenBLAS {HERE} kernels" in r.err, r.err
+    assert load(out).attrs["blas_core"] == HERE
+
+
 def test_a_medium_dataset_is_medium_experts_first_half_only_on_the_same_kernels():
     """medium-expert takes a fresh medium dataset as its first half when rolling it out again
     would give the same arrays, which needs the same kernels as well as the same seed."""

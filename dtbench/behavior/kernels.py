@@ -42,6 +42,30 @@ def blas_core() -> str | None:
     return None
 
 
+def pinned_core() -> str | None:
+    """The core OPENBLAS_CORETYPE pins this process to (None where it is not set), checked
+    against the kernels OpenBLAS loaded: UserError where they differ. OpenBLAS does not fail
+    on a pin it cannot take: it loads its own pick for a name it does not know (measured on
+    an EPYC of family 26: "SkylakeX" for an unknown or empty name, where no pin loads
+    "Haswell") and another name's kernels for an alias ("Zen" loads "Haswell"), so a
+    collection pinned in vain would give other data than the pin's, unannounced."""
+    from dtbench.errors import UserError
+
+    pin = os.environ.get(PIN)
+    if pin is None:
+        return None
+    core = blas_core()
+    if core is None:
+        raise UserError(f"{PIN}={pin!r}: numpy is not built on OpenBLAS here; unset it")
+    if core.lower() != pin.lower():
+        takes = ", ".join(runnable()) or "none of " + ", ".join(KERNELS)
+        raise UserError(
+            f"{PIN}={pin!r}: numpy's OpenBLAS runs {core} kernels here, not {pin}'s; "
+            f"pin a core it takes ({takes} on this processor) or unset it"
+        )
+    return core
+
+
 def runnable() -> list[str]:
     """The cores of KERNELS this processor can run."""
     from dtbench.device import cpu_info

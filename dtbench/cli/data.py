@@ -61,6 +61,7 @@ def collect(
     force: bool = typer.Option(False, "--force", help="replace an existing output file"),
 ) -> None:
     """Build a D4RL-style dataset by rolling out a behaviour policy."""
+    from dtbench.behavior.kernels import KERNEL_FREE, pinned_core
     from dtbench.behavior.levels import build_dataset
     from dtbench.behavior.sets import check_set
     from dtbench.data.format import save
@@ -80,6 +81,8 @@ def collect(
     check_out_path(path, force)
     if medium is not None and level != "medium-expert":
         raise UserError("--medium is for medium-expert only")
+    if level not in KERNEL_FREE:
+        pinned_core()  # a pin OpenBLAS did not take: refused before anything is collected
     medium, first_half = _medium_half(info, medium) if level == "medium-expert" else (None, None)
     if retrain and level != "random":
         learner = _retrain(info, seed, policies)
@@ -98,9 +101,11 @@ def collect(
             medium=first_half,
         )
     save(t, path)
+    core = t.attrs.get("blas_core")
     err.print(
         f"wrote {path}: {t.num_transitions} transitions, {t.num_episodes} episodes, "
         f"mean return {t.episode_returns.mean():.1f}"
+        + (f", on OpenBLAS {core} kernels" if core else "")
     )
     if first_half is not None:
         taken = t.attrs.get("medium_half_from") is not None
