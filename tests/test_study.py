@@ -108,13 +108,15 @@ def test_study_runs_resumes_and_reports(cli, tmp_path):
     for p in [*out.glob("runs/**/*.safetensors"), *out.glob("runs/*/checkpoint.pt")]:
         p.unlink()
     shutil.rmtree(out / "datasets")
+    made = json.loads((out / "study.json").read_text())["cells"]
     r = cli("study", tiny(tmp_path), "--out", out)
     assert r.code == 0
     assert not (out / "datasets").exists() or not list((out / "datasets").iterdir())
     assert " done 2 cells: trained and swept before, nothing to do" in r.err  # one log line
     assert r.err.count("+00:00 done ") == 1
     state = json.loads((out / "study.json").read_text())["cells"]
-    assert all(c["resumed"] == "nothing to do" for c in state.values())
+    assert state == made  # each done cell keeps the record of the run that made it
+    assert all(c["resumed"] == "trained from scratch" for c in state.values())
     for name, c in state.items():  # the training time of the earlier session, not ~0 s
         run = json.loads((out / "runs" / name / "run.json").read_text())
         assert c["train_s"] == pytest.approx(run["training_s"], abs=0.1) and c["train_s"] > 0
@@ -130,7 +132,8 @@ def test_study_runs_resumes_and_reports(cli, tmp_path):
     assert r.code == 0, r.err
     state = json.loads((out / "study.json").read_text())["cells"]
     assert state[run.name]["resumed"] == "trained from scratch"
-    assert state["hopper-random__ddt__seed0"]["resumed"] == "nothing to do"
+    assert state[run.name]["updated_at"] > made[run.name]["updated_at"]
+    assert state["hopper-random__ddt__seed0"] == made["hopper-random__ddt__seed0"]
     for k, v in sweeps(out).items():
         pd.testing.assert_frame_equal(v, first[k])
 
@@ -502,6 +505,29 @@ def test_a_dead_studys_running_cells_read_as_pending_not_running(tmp_path):
         lock.close()
 
 
+def test_a_cell_found_done_keeps_the_record_of_the_run_that_made_it(tmp_path):
+    """Re-running a study must not rewrite how its done cells were made, nor when: only a
+    cell study.json has no done record of (its run made elsewhere) reads "nothing to do"."""
+    from dtbench.study.state import StateFile
+
+    study = load_study(str(tiny(tmp_path)))
+    dt, ddt = (c.name for c in study.cells)
+    out = tmp_path / "out"
+    out.mkdir()
+    made = {"status": "done", "resumed": "resumed at step 11000", "updated_at": "T0", "wall_s": 9}
+    (out / "study.json").write_text(
+        json.dumps({"cells": {dt: made, ddt: {"status": "failed", "error": "x"}}})
+    )
+    state = StateFile(out, study, now={dt, ddt})
+    found = {"status": "done", "resumed": "nothing to do", "train_s": 5.0}
+    state.found_done(dt, found)
+    state.found_done(ddt, found)
+    cells = json.loads((out / "study.json").read_text())["cells"]
+    assert cells[dt] == made
+    assert cells[ddt]["resumed"] == "nothing to do" and cells[ddt]["updated_at"] != "T0"
+    assert cells[ddt]["status"] == "done" and cells[ddt]["train_s"] == 5.0
+
+
 def test_status_estimates_the_time_left_from_done_cells_of_the_same_config(tmp_path):
     from dtbench.study.state import _time_left
 
@@ -572,7 +598,7 @@ def test_done_cells_are_recorded_at_once_started_ones_go_first_and_running_shows
     assert all(c["status"] == "done" for c in cells.values())
     for name in (names[1], names[2]):  # done from the start, never queued
         assert "queued" not in seen[name] and seen[name][-1] == "done"
-        assert cells[name]["resumed"] == "nothing to do"
+        assert cells[name]["resumed"] == "trained from scratch"  # the first run's record
         assert cells[name]["sweep_s"] > 0 and cells[name]["train_s"] > 0  # from the run's files
     for name in (names[0], names[3]):
         assert seen[name][-3:] == ["queued", "running", "done"], seen[name]
@@ -614,14 +640,23 @@ def test_a_study_sweeps_the_kept_checkpoints_of_each_cell(cli, tmp_path):
     assert r.code == 0, r.err
     run = out / "runs" / "hopper-random__dt__seed0"
     assert {p.name for p in run.glob("sweep*")} == {"sweep", "sweep-step10", "sweep-step20"}
+    state = json.loads((out / "study.json").read_text())
+    made = state["cells"][run.name]
     r = cli("study", path, "--out", out, "--workers", 1)
     assert r.code == 0 and "nothing to do" in r.err
     labels = set(pd.read_csv(out / "report" / "tables" / "scores.csv").label)
     assert labels == {"dt K=5", "dt K=5 (weights=step 10)", "dt K=5 (weights=step 20)"}
+    assert json.loads((out / "study.json").read_text())["cells"][run.name] == made
+    # a done cell study.json has no record of: its sweep time is its sweeps' own, all of them
+    del state["cells"][run.name]
+    (out / "study.json").write_text(json.dumps(state))
+    r = cli("study", path, "--out", out, "--workers", 1)
+    assert r.code == 0 and "nothing to do" in r.err
     walls = [
         json.loads((p / "sweep.json").read_text())["protocol"]["wall_s"] for p in run.glob("sweep*")
     ]
     cell = json.loads((out / "study.json").read_text())["cells"][run.name]
+    assert cell["resumed"] == "nothing to do"
     assert cell["sweep_s"] == pytest.approx(sum(walls), abs=0.2)  # every sweep of the cell
     # trained, one kept step's sweep lost: redone from the kept weights, no dataset collected
     before = pd.read_csv(run / "sweep-step10" / "sweep.csv")
@@ -1398,6 +1433,10 @@ def test_a_time_limit_leaves_the_cells_that_do_not_fit_pending(cli, tmp_path):
         doc = json.loads(p.read_text())
         doc["protocol"]["wall_s"] = 3600.0
         p.write_text(json.dumps(doc))
+    doc = json.loads((out / "study.json").read_text())  # and study.json had recorded it
+    for c in doc["cells"].values():
+        c["sweep_s"] = 3600.0
+    (out / "study.json").write_text(json.dumps(doc))
     more = tmp_path / "more.toml"
     more.write_text(study.read_text().replace("seeds = [0]", "seeds = [0, 1]"))
     shutil.rmtree(out / "report")

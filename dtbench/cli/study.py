@@ -60,10 +60,12 @@ def _note(message: str) -> None:
 
 def _cell_logger():
     """A study's `live` callback for a non-terminal stderr: a timestamped line per cell
-    that reaches done or failed."""
+    that reaches done or failed, and one line for the cells found trained and swept (they
+    keep the record of the earlier run that made them, older than this one, or have none)."""
     from dtbench.provenance import utc_now
 
     seen: dict[str, str] | None = None
+    started = utc_now()
 
     def log(cells: dict[str, dict]) -> None:
         nonlocal seen
@@ -74,7 +76,7 @@ def _cell_logger():
             for name, c in cells.items()
             if c.get("status") == "done"
             and seen.get(name) != "done"
-            and c.get("resumed") == "nothing to do"
+            and (c.get("resumed") == "nothing to do" or c.get("updated_at", "") < started)
         ]
         if skipped:  # found trained and swept: one line, not one per cell
             which = skipped[0] if len(skipped) == 1 else f"{len(skipped)} cells"

@@ -290,7 +290,7 @@ def _run_locked(
             on_event(c.name, {"status": "failed", "error": str(e)})
     if live is not None:
         live(state.cells)  # the state the study starts from
-    cells, jobs = jobs, order_jobs(jobs, lambda name, info: state.update(name, **info))
+    cells, jobs = jobs, order_jobs(jobs, state.found_done)
     if live is not None:
         live(state.cells)  # the cells found done, at once
     jobs = _admitted(study, out, state, cells, jobs, skip_refused, note or (lambda m: None))

@@ -19,7 +19,9 @@ STALE = ("running", "queued")  # what a study process's cells are while it lives
 class StateFile:
     """study.json. The cells to run now start as pending; the others keep their state, but
     running or queued ones, which a dead study left (this process holds the directory's
-    lock, so no other runs): they are pending."""
+    lock, so no other runs): they are pending. A cell to run now that an earlier run
+    recorded done and that is found done again keeps that record (`found_done`): how it was
+    made and when are the study's history, not this run's."""
 
     def __init__(self, out: Path, study: Study, now: set[str] | None = None) -> None:
         self.path = out / STATE
@@ -27,6 +29,7 @@ class StateFile:
         old = doc.get("cells", {})
         self.datasets: dict[str, dict] = doc.get("datasets", {})
         self.cells: dict[str, dict] = {}
+        self._done_before = {k: dict(v) for k, v in old.items() if v.get("status") == "done"}
         for c in study.cells:
             # a cell an earlier run's time limit stopped ("stopped_at") is pending like any:
             # its pace was that run's, not this one's (`todays_pace`); one an earlier run
@@ -43,6 +46,15 @@ class StateFile:
     def update(self, name: str, **kw) -> None:
         self.cells[name].update(kw, updated_at=utc_now())
         self.write()
+
+    def found_done(self, name: str, info: dict) -> None:
+        """A cell whose run is found trained and swept: done, with the record of the run that
+        made it where study.json has one, else `info` ("nothing to do": made elsewhere)."""
+        if name in self._done_before:
+            self.cells[name] = dict(self._done_before[name])
+            self.write()
+        else:
+            self.update(name, **info)
 
     def dataset(self, key: str, kind: str | None = None, **kw) -> None:
         """The collection the study's cells train on, made on `kind` of machine: its
