@@ -458,6 +458,42 @@ def test_aggregates_across_datasets_with_rliable(tmp_path):
     assert "Aggregates across datasets" in (out / "report.md").read_text()
 
 
+def test_aggregates_leave_out_a_model_on_few_datasets_rather_than_the_datasets(tmp_path):
+    # DT and BC on three datasets, an ablation (DT K=5) on one: the aggregates keep the three
+    # datasets and leave the ablation out. Were it on all but one dataset and the others on
+    # only that one, the one dataset with every model would be kept instead.
+    levels = ("medium", "medium-replay", "medium-expert")
+    for level in levels:
+        for s in range(2):
+            for model in ("dt", "bc"):
+                fn = (lambda t: min(t, 2000)) if model == "dt" else (lambda t: 900.0)
+                synthetic_sweep(tmp_path / "in" / f"{level}-{model}-{s}", model, s, fn, level=level)
+    for s in range(2):
+        synthetic_sweep(
+            tmp_path / "in" / f"k5-{s}", "dt", s, lambda t: 1000.0, level="medium", context=5
+        )
+    r = build([tmp_path / "in"], n_boot=20, agg_reps=200)
+    agg = r.aggregates.set_index(["model", "metric"])
+    assert set(agg.index.get_level_values("model")) == {"dt K=20", "bc K=20"}
+    assert (agg["tasks"] == 3).all()
+    protocol = " ".join(r.protocol)
+    assert "models on fewer datasets left out: dt K=5" in protocol
+    assert "datasets without" not in protocol
+
+    from dtbench.report.tables import aggregate_inputs
+
+    # the opposite case: three labels on medium, one of them also on medium-replay
+    keep = [
+        c
+        for c in r.curves
+        if c.dataset == "hopper-medium"
+        or (c.dataset == "hopper-medium-replay" and c.label == "dt K=20")
+    ]
+    scores, common, notes = aggregate_inputs(keep, None)
+    assert common == ["hopper-medium"] and set(scores) == {"dt K=20", "bc K=20", "dt K=5"}
+    assert any("datasets without every aggregated model left out" in n for n in notes)
+
+
 def test_best_checkpoint_is_reported_apart_and_its_held_out_gain_can_be_zero(tmp_path):
     """Kept checkpoints that differ only by noise: the optimistic best beats the final
     weights (the maximum of noisy scores) while the held-out gain stays near 0; a checkpoint

@@ -249,16 +249,30 @@ def per_seed_headline(curves: list[Curve], score_at: str | None) -> dict:
 
 
 def aggregate_inputs(curves: list[Curve], score_at: str | None):
-    """(runs × datasets) headline scores per label, over the datasets every label has, with
-    the same number of runs in each (the smallest count; the lowest seeds kept)."""
+    """(runs × datasets) headline scores per label, over one set of datasets that every
+    aggregated label has, with the same number of runs in each (the smallest count; the
+    lowest seeds kept). Of the label sets "every label on at least n datasets", the one whose
+    common datasets keep the most (dataset, label) cells is aggregated (ties: more datasets),
+    so an ablation run on a few datasets only is left out of the aggregates rather than
+    cutting them down to its datasets."""
     per = per_seed_headline(curves, score_at)
-    labels = sorted({lb for _, lb in per})
+    has: dict[str, set[str]] = {}
+    for ds, lb in per:
+        has.setdefault(lb, set()).add(ds)
     datasets = sorted({ds for ds, _ in per})
-    common = [ds for ds in datasets if all((ds, lb) in per for lb in labels)]
+    best: tuple[int, int, list[str], list[str]] = (0, 0, [], [])  # cells, datasets, …
+    for n in sorted({len(d) for d in has.values()}):
+        labels = sorted(lb for lb, d in has.items() if len(d) >= n)
+        common = [ds for ds in datasets if all(ds in has[lb] for lb in labels)]
+        best = max(best, (len(common) * len(labels), len(common), labels, common))
+    _, _, labels, common = best
     notes = []
     if len(common) < len(datasets):
         left = sorted(set(datasets) - set(common))
-        notes.append(f"datasets without every model left out: {', '.join(left)}")
+        notes.append(f"datasets without every aggregated model left out: {', '.join(left)}")
+    if len(labels) < len(has):
+        left = sorted(set(has) - set(labels))
+        notes.append(f"models on fewer datasets left out: {', '.join(left)}")
     if not common:
         return {}, [], notes + ["no dataset holds every model"]
     runs = min(len(per[(ds, lb)]) for ds in common for lb in labels)
