@@ -480,6 +480,44 @@ def test_status_reports_a_study_without_running_it(cli, tmp_path):
     assert f"hopper cells trained in {meta['precision']} (2); CPU: {kind} (2)" in r.out
 
 
+def test_status_gives_the_time_left_at_this_kind_of_machines_pace_too(cli, tmp_path):
+    """The estimate pools every machine a study met; where this kind of machine made done
+    cells beside twins made elsewhere, --status also gives it at this kind's pace, env by env
+    (each env is made on its own kinds): hopper 3x slower here, walker2d 2x faster, so the
+    2,000 + 750 s left become 6,000 + 375 s (not the pooled median pace 1.75 on both); and
+    it says nothing more where this kind made none."""
+    from dtbench.provenance import machine
+
+    out = tmp_path / "out"
+    elsewhere, here = {"cpu": "Elsewhere"}, machine()
+    made = {
+        "hopper-medium__dt__seed0": (1000.0, elsewhere),
+        "hopper-medium__dt__seed1": (3000.0, here),
+        "walker2d-medium__dt__seed0": (1000.0, elsewhere),
+        "walker2d-medium__dt__seed1": (500.0, here),
+    }
+    cells = {}
+    for name, (train_s, where) in made.items():
+        run = out / "runs" / name
+        run.mkdir(parents=True)
+        meta = {"precision": "fp32", "machine": where, "config": {"steps": 100}}
+        (run / "run.json").write_text(json.dumps(meta))
+        cells[name] = {"status": "done", "train_s": train_s, "sweep_s": 0.0}
+    cells["hopper-medium__dt__seed2"] = {"status": "pending"}  # 2,000 s: median of 1,000, 3,000
+    cells["walker2d-medium__dt__seed2"] = {"status": "pending"}  # 750 s
+    (out / "study.json").write_text(json.dumps({"name": "tiny", "cells": cells}))
+    r = cli("study", tiny(tmp_path), "--out", out, "--status")
+    assert r.code == 0, r.err
+    assert "left: 2 cells, ≈ 0.8 core-hours" in r.out  # 2,750 s
+    line = next(ln for ln in r.out.splitlines() if ln.startswith("on this kind of machine"))
+    assert "in fp32: ≈ 1.8 core-hours" in line and "×2.32" in line  # 6,375 s
+    for name in ("hopper-medium__dt__seed1", "walker2d-medium__dt__seed1"):
+        meta["machine"] = {"cpu": "Another"}  # this kind made nothing: no such line
+        (out / "runs" / name / "run.json").write_text(json.dumps(meta))
+    r = cli("study", tiny(tmp_path), "--out", out, "--status")
+    assert r.code == 0 and "left: 2 cells" in r.out and "on this kind of machine" not in r.out
+
+
 def test_a_dead_studys_running_cells_read_as_pending_not_running(tmp_path):
     """A study run on one env leaves another env's cells as a dead study left them: the new
     process (which holds the lock) and --status without a process say pending, not running."""

@@ -227,6 +227,12 @@ def study(
                         for env, e in sorted(st["left_by_env"].items())
                     )
                 )
+            for mode, (s, pace) in sorted(st["left_here"].items()) if st["left_s"] else ():
+                lines.append(  # the kinds a study meets differ 4x and more: plan on this one
+                    f"on this kind of machine, {st['kind']}, in {mode or 'an unrecorded mode'}"
+                    f": ≈ {s / 3600:.1f} core-hours (×{pace:.2f}: its done cells against "
+                    "their configuration's others, in each env)"
+                )
         lines.append(
             f"running now: {st['running']}"
             if st["running"]

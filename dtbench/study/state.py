@@ -145,7 +145,9 @@ def study_status(out: Path) -> dict[str, Any]:
         counts[c.get("status", "pending")] = counts.get(c.get("status", "pending"), 0) + 1
     done = [c for c in cells.values() if c.get("status") == "done"]
     left = _time_left(out, cells, trained)
-    from dtbench.study.consistency import made_on
+    from dtbench.study.consistency import machine_kind, made_on
+
+    kind = machine_kind()
 
     return {
         "name": doc.get("name"),
@@ -159,7 +161,27 @@ def study_status(out: Path) -> dict[str, Any]:
         "left_unknown": sum(e["unknown"] for e in left.values()),
         "left_by_env": left,
         "made_on": made_on(out, cells),
+        "kind": kind,
+        "left_here": _left_here(out, cells, left, kind),
     }
+
+
+def _left_here(out: Path, cells: dict[str, dict], left: dict[str, dict], kind: str):
+    """The time left at `kind` of machine's pace: {mode: (seconds, pace)}, each env's share
+    scaled by how this kind trained that env's done cells against their twins (the others of
+    an env are the kinds that env was made on), an env without such twins by the pace over
+    every env; {} where this kind made no done cell beside a twin."""
+    pooled = kind_paces(out, cells, kind)
+    by_env = {
+        env: kind_paces(out, {n: c for n, c in cells.items() if name_parts(n)[0] == env}, kind)
+        for env in left
+    }
+    here = {}
+    for mode, pace in pooled.items():
+        s = sum(e["s"] * by_env[env].get(mode, pace) for env, e in left.items())
+        total = sum(e["s"] for e in left.values())
+        here[mode] = (s, s / total if total else pace)
+    return here
 
 
 def trained_steps(out: Path, cells: dict[str, dict]) -> dict[str, int]:
