@@ -1225,6 +1225,24 @@ def test_a_run_starts_at_the_pace_its_kind_of_machine_had_in_its_done_cells(tmp_
     assert advances("Graviton", 150) and not advances("EPYC", 150) and advances("EPYC", 350)
     monkeypatch.setattr(runner, "mode_here", lambda job: emulated)
     assert not fits("EPYC", 650) and fits("EPYC", 1850)
+    # each env by this kind's pace in its own cells: walker2d 2x faster here, hopper 3x
+    # slower (pooled over both, 1.75: 350 s for hopper's cell, 131 s for walker2d's)
+    monkeypatch.setattr(runner, "mode_here", lambda job: "bf16 autocast")
+    run = tmp_path / "runs" / "walker2d-medium__dt__seed1"
+    run.mkdir()
+    meta = {"precision": "bf16 autocast", "bf16_kernels": "native", "machine": {"cpu": "Xeon"}}
+    (run / "run.json").write_text(json.dumps({**meta, "config": {"steps": 100}}))
+    cells["walker2d-medium__dt__seed1"] = {"status": "done", "train_s": 100.0, "sweep_s": 0.0}
+    cells["walker2d-medium__dt__seed2"] = {"status": "pending"}  # 75 s at its env's median
+    assert kind_paces(tmp_path, cells, "EPYC") == pytest.approx(
+        {"bf16 autocast": 1.75, emulated: 9.0}
+    )
+    assert not fits("EPYC", 590) and fits("EPYC", 610)  # hopper: 600 s, not 350
+    walker = SimpleNamespace(cell="walker2d-medium__dt__seed2", config=job.config)
+    at = runner.time_limit_fits(tmp_path, state, now + 40, lambda: now, "EPYC")
+    assert at(walker) and not runner.time_limit_fits(
+        tmp_path, state, now + 35, lambda: now, "EPYC"
+    )(walker)
     # a cell trained today at its done twins' pace (0.2 s/step): today's 1 before the kind's
     cells["hopper-medium__dt__seed5"] = {"status": "running"}
     run = tmp_path / "runs" / "hopper-medium__dt__seed5"
