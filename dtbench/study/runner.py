@@ -433,7 +433,7 @@ def _kind_prior(out: Path, state: StateFile, kind: str | None) -> Callable[[Job]
     """prior(job): `kind_paces` of this kind of machine (or `kind`) in the job's mode here,
     over the done cells of the job's env where this kind made some beside twins (an env's
     twins were made on its own kinds: halfcheetah's family 26 EPYC cells ran ×0.68 their
-    twins', ×0.85 pooled with hopper's), else over every env; read once per env and run
+    twins', ×0.84 pooled with hopper's), else over every env; read once per env and run
     (its own done cells barely move it); 1 for a mode it has none of."""
     kind = kind or machine_kind()
     pooled = kind_paces(out, state.cells, kind)
