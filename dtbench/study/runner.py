@@ -37,7 +37,7 @@ from dtbench.study.spec import Cell, Study, name_parts
 from dtbench.study.state import (
     StateFile,
     cell_estimates,
-    kind_paces,
+    env_kind_paces,
     lock_study,
     step_estimate,
     sweep_estimate,
@@ -430,24 +430,17 @@ def time_limit_advances(
 
 
 def _kind_prior(out: Path, state: StateFile, kind: str | None) -> Callable[[Job], float]:
-    """prior(job): `kind_paces` of this kind of machine (or `kind`) in the job's mode here,
-    over the done cells of the job's env where this kind made some beside twins (an env's
-    twins were made on its own kinds: halfcheetah's family 26 EPYC cells ran ×0.68 their
-    twins', ×0.84 pooled with hopper's), else over every env; read once per env and run
-    (its own done cells barely move it); 1 for a mode it has none of."""
+    """prior(job): this kind of machine's (or `kind`'s) pace in the job's mode here over its
+    env's done cells, else every env's (`env_kind_paces`), read once per env and run (its own
+    done cells barely move it); 1 for a mode it has none of."""
     kind = kind or machine_kind()
-    pooled = kind_paces(out, state.cells, kind)
     by_env: dict[str, dict[str, float]] = {}
 
     def prior(job: Job) -> float:
-        if not pooled:  # a kind not seen before: no env has any of its cells
-            return 1.0
         env = name_parts(job.cell)[0]
         if env not in by_env:
-            mine = {n: c for n, c in state.cells.items() if name_parts(n)[0] == env}
-            by_env[env] = kind_paces(out, mine, kind)
-        mode = mode_here(job)
-        return by_env[env].get(mode, pooled.get(mode, 1.0))
+            by_env[env] = env_kind_paces(out, state.cells, kind, env)
+        return by_env[env].get(mode_here(job), 1.0) if by_env[env] else 1.0
 
     return prior
 

@@ -168,20 +168,22 @@ def study_status(out: Path) -> dict[str, Any]:
 
 def _left_here(out: Path, cells: dict[str, dict], left: dict[str, dict], kind: str):
     """The time left at `kind` of machine's pace: {mode: (seconds, pace)}, each env's share
-    scaled by how this kind trained that env's done cells against their twins (the others of
-    an env are the kinds that env was made on), an env without such twins by the pace over
-    every env; {} where this kind made no done cell beside a twin."""
-    pooled = kind_paces(out, cells, kind)
-    by_env = {
-        env: kind_paces(out, {n: c for n, c in cells.items() if name_parts(n)[0] == env}, kind)
-        for env in left
-    }
+    scaled by `env_kind_paces`; {} where this kind made no done cell beside a twin."""
+    by_env = {env: env_kind_paces(out, cells, kind, env) for env in left}
+    total = sum(e["s"] for e in left.values())
     here = {}
-    for mode, pace in pooled.items():
-        s = sum(e["s"] * by_env[env].get(mode, pace) for env, e in left.items())
-        total = sum(e["s"] for e in left.values())
+    for mode, pace in kind_paces(out, cells, kind).items():
+        s = sum(e["s"] * by_env[env][mode] for env, e in left.items())
         here[mode] = (s, s / total if total else pace)
     return here
+
+
+def env_kind_paces(out: Path, cells: dict[str, dict], kind: str, env: str) -> dict[str, float]:
+    """`kind_paces` over `env`'s done cells (an env's twins were made on its own kinds:
+    halfcheetah's family 26 EPYC cells ran ×0.68 their twins', ×0.84 pooled with hopper's),
+    mode by mode over every env's where this kind made none of `env`'s."""
+    mine = {n: c for n, c in cells.items() if name_parts(n)[0] == env}
+    return {**kind_paces(out, cells, kind), **kind_paces(out, mine, kind)}
 
 
 def trained_steps(out: Path, cells: dict[str, dict]) -> dict[str, int]:
